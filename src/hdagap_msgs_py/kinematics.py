@@ -1,0 +1,161 @@
+"""Robot motion models shared by the simulator (to integrate) and the safety filter (to predict).
+
+Both models are second order in the sense the paper's SSA needs: the control is an acceleration
+(``u``), so the world-frame acceleration of the robot point is ``B(state) @ u`` and the safety
+index ``phi = d_min^2 - d^2 - k * d_dot`` has relative degree one.
+
+* :class:`UnicycleModel` (the paper's robot): state (x, y, yaw, v), control ``u = (a, omega)``,
+  ``v`` in ``[0, v_max]``. Acceleration of the point: ``a * h + v * omega * h_perp``.
+* :class:`HolonomicModel` (the authors' code): a point mass with ``u = (a_x, a_y)`` in ``odom``,
+  each velocity component in ``[-v_max, v_max]``.
+
+``/cmd_vel`` carries velocities, so a control is sent as the velocity it produces after one
+control step (``v + a * dt``); :meth:`step` turns such a command back into bounded motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Protocol
+
+import numpy as np
+
+from hdagap_msgs_py.types import FloatArray, RobotState, VelocityCommand
+
+
+@dataclass(frozen=True)
+class RobotLimits:
+    """Actuation limits.
+
+    Attributes:
+        v_max_mps: unicycle: maximum forward speed; holonomic: maximum per-axis speed.
+        accel_max_mps2: unicycle: maximum |dv/dt|; holonomic: maximum per-axis acceleration.
+        yaw_rate_max_radps: unicycle only: maximum |omega|.
+    """
+
+    v_max_mps: float
+    accel_max_mps2: float
+    yaw_rate_max_radps: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.v_max_mps <= 0 or self.accel_max_mps2 <= 0 or self.yaw_rate_max_radps < 0:
+            raise ValueError(f"robot limits must be positive, got {self}")
+
+
+class RobotModel(Protocol):
+    name: str
+    limits: RobotLimits
+
+    def step(self, state: RobotState, cmd: VelocityCommand, dt_s: float) -> RobotState: ...
+
+    def control_matrix(self, state: RobotState) -> FloatArray: ...
+
+    def control_bounds(self, state: RobotState, dt_s: float) -> tuple[FloatArray, FloatArray]: ...
+
+    def command_from_control(
+        self, state: RobotState, u: FloatArray, dt_s: float
+    ) -> VelocityCommand: ...
+
+
+def _heading(yaw: float) -> tuple[FloatArray, FloatArray]:
+    h = np.array([np.cos(yaw), np.sin(yaw)])
+    return h, np.array([-h[1], h[0]])
+
+
+@dataclass(frozen=True)
+class UnicycleModel:
+    """Second-order unicycle: forward-only speed, bounded acceleration and yaw rate."""
+
+    limits: RobotLimits
+    name: str = "unicycle"
+
+    def step(self, state: RobotState, cmd: VelocityCommand, dt_s: float) -> RobotState:
+        """Integrate one step (semi-implicit Euler: speed and yaw first, then position)."""
+        lim = self.limits
+        v = float(np.dot(state.velocity, _heading(state.yaw_rad)[0]))
+        dv = np.clip(cmd.linear_x_mps - v, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
+        v_new = float(np.clip(v + dv, 0.0, lim.v_max_mps))
+        omega = float(np.clip(cmd.angular_z_radps, -lim.yaw_rate_max_radps, lim.yaw_rate_max_radps))
+        yaw = float(np.arctan2(np.sin(state.yaw_rad + omega * dt_s), np.cos(state.yaw_rad + omega * dt_s)))
+        h, _ = _heading(yaw)
+        vel = v_new * h
+        return RobotState(
+            state.x_m + vel[0] * dt_s,
+            state.y_m + vel[1] * dt_s,
+            yaw,
+            float(vel[0]),
+            float(vel[1]),
+            state.stamp_s + dt_s,
+        )
+
+    def control_matrix(self, state: RobotState) -> FloatArray:
+        h, h_perp = _heading(state.yaw_rad)
+        v = state.speed_mps
+        return np.column_stack([h, v * h_perp])
+
+    def control_bounds(self, state: RobotState, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        lim = self.limits
+        v = state.speed_mps
+        a_lo = max(-lim.accel_max_mps2, -v / dt_s)
+        a_hi = min(lim.accel_max_mps2, (lim.v_max_mps - v) / dt_s)
+        a_hi = max(a_hi, a_lo)
+        w = lim.yaw_rate_max_radps
+        return np.array([a_lo, -w]), np.array([a_hi, w])
+
+    def command_from_control(
+        self, state: RobotState, u: FloatArray, dt_s: float
+    ) -> VelocityCommand:
+        return VelocityCommand(state.speed_mps + float(u[0]) * dt_s, 0.0, float(u[1]))
+
+
+@dataclass(frozen=True)
+class HolonomicModel:
+    """Point mass with per-axis velocity and acceleration limits; heading stays constant."""
+
+    limits: RobotLimits
+    name: str = "holonomic"
+
+    def step(self, state: RobotState, cmd: VelocityCommand, dt_s: float) -> RobotState:
+        lim = self.limits
+        c, s = np.cos(state.yaw_rad), np.sin(state.yaw_rad)
+        v_cmd = np.array(
+            [c * cmd.linear_x_mps - s * cmd.linear_y_mps, s * cmd.linear_x_mps + c * cmd.linear_y_mps]
+        )
+        dv = np.clip(v_cmd - state.velocity, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
+        vel = np.clip(state.velocity + dv, -lim.v_max_mps, lim.v_max_mps)
+        return replace(
+            state,
+            x_m=state.x_m + float(vel[0]) * dt_s,
+            y_m=state.y_m + float(vel[1]) * dt_s,
+            vx_mps=float(vel[0]),
+            vy_mps=float(vel[1]),
+            stamp_s=state.stamp_s + dt_s,
+        )
+
+    def control_matrix(self, state: RobotState) -> FloatArray:
+        return np.eye(2)
+
+    def control_bounds(self, state: RobotState, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        lim = self.limits
+        v = state.velocity
+        lo = np.maximum(-lim.accel_max_mps2, (-lim.v_max_mps - v) / dt_s)
+        hi = np.minimum(lim.accel_max_mps2, (lim.v_max_mps - v) / dt_s)
+        return lo, np.maximum(hi, lo)
+
+    def command_from_control(
+        self, state: RobotState, u: FloatArray, dt_s: float
+    ) -> VelocityCommand:
+        v_world = state.velocity + np.asarray(u, dtype=float) * dt_s
+        c, s = np.cos(state.yaw_rad), np.sin(state.yaw_rad)
+        return VelocityCommand(
+            c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], 0.0
+        )
+
+
+def make_robot_model(name: str, limits: RobotLimits) -> RobotModel:
+    """Build a robot model by name (``unicycle`` or ``holonomic``)."""
+    if name == "unicycle":
+        return UnicycleModel(limits)
+    if name == "holonomic":
+        return HolonomicModel(limits)
+    raise ValueError(f"unknown robot model {name!r}; expected 'unicycle' or 'holonomic'")

@@ -1,0 +1,1 @@
+"""Crowd simulator: scenarios, agent world, robot dynamics and lidar ray casting (pure)."""

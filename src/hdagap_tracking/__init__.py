@@ -1,0 +1,1 @@
+"""hdagap_tracking."""
