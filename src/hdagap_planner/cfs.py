@@ -144,11 +144,10 @@ class CFSOptimizer:
             solver.setup(
                 self._p, q, a_all, lo, hi,
                 verbose=False, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000, polishing=True,
-                raise_error=False,
             )
             rel = (iterate[1:] - x0) / scale
             solver.warm_start(x=np.concatenate([rel[:, 0], rel[:, 1], np.zeros(n)]))
-            res = solver.solve()
+            res = solver.solve(raise_error=False)
             if res.info.status_val not in _ACCEPTED:
                 solved = False
                 break
