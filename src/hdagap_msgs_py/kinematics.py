@@ -80,8 +80,8 @@ class UnicycleModel:
         h, _ = _heading(yaw)
         vel = v_new * h
         return RobotState(
-            state.x_m + vel[0] * dt_s,
-            state.y_m + vel[1] * dt_s,
+            float(state.x_m + vel[0] * dt_s),
+            float(state.y_m + vel[1] * dt_s),
             yaw,
             float(vel[0]),
             float(vel[1]),
@@ -125,8 +125,8 @@ class HolonomicModel:
         vel = np.clip(state.velocity + dv, -lim.v_max_mps, lim.v_max_mps)
         return replace(
             state,
-            x_m=state.x_m + float(vel[0]) * dt_s,
-            y_m=state.y_m + float(vel[1]) * dt_s,
+            x_m=float(state.x_m + vel[0] * dt_s),
+            y_m=float(state.y_m + vel[1] * dt_s),
             vx_mps=float(vel[0]),
             vy_mps=float(vel[1]),
             stamp_s=state.stamp_s + dt_s,

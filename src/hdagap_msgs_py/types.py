@@ -32,6 +32,19 @@ TRACK_DTYPE = np.dtype(
 """One row per confirmed track: state [x, y, vx, vy] in ``odom`` and its 4x4 covariance."""
 
 
+GROUND_TRUTH_DTYPE = np.dtype(
+    [
+        ("id", np.uint32),
+        ("x", np.float64),
+        ("y", np.float64),
+        ("vx", np.float64),
+        ("vy", np.float64),
+        ("radius", np.float64),
+    ]
+)
+"""True agent states from the simulator, for evaluation and recording only (never planning)."""
+
+
 def empty_tracks(n: int = 0) -> np.ndarray:
     """Return a zeroed track table with ``n`` rows."""
     return np.zeros(n, dtype=TRACK_DTYPE)
