@@ -43,8 +43,12 @@ class RobotLimits:
 
 
 class RobotModel(Protocol):
-    name: str
-    limits: RobotLimits
+    # Read-only members: the models are frozen dataclasses, whose fields cannot be assigned.
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def limits(self) -> RobotLimits: ...
 
     def step(self, state: RobotState, cmd: VelocityCommand, dt_s: float) -> RobotState: ...
 

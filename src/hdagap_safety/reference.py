@@ -1,0 +1,150 @@
+"""Trajectory-tracking reference control ``u_r`` for the SSA (paper section 6).
+
+The planner hands over a time-parameterised plan; every control step the robot aims for where
+the plan says it should be one control step ahead, ``t + dt``. The desired velocity is the plan's
+(feed-forward) velocity there plus a correction of the position error that would remain after
+the step at that velocity::
+
+    v_des = v_plan(t + dt) + (x_plan(t + dt) - x - v_plan(t + dt) dt) / tau
+
+On a straight segment ``x_plan(t + dt) - v_plan dt = x_plan(t)``, so this is the usual
+feed-forward plus proportional tracking law with time constant ``tau``, and ``tau = dt`` is
+dead-beat. ``v_des`` is scaled down (direction kept) to the model's speed limit, then turned into
+a control:
+
+* holonomic: ``u = (v_des - v) / dt``;
+* unicycle: heading error ``alpha`` to ``v_des``, ``omega = alpha / tau_heading`` and forward
+  speed ``|v_des| max(cos alpha, 0)``, so the robot turns (almost) in place when the plan lies
+  to its side or behind it, and never asks for reverse.
+
+The result is clipped to the model's admissible control box.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
+from hdagap_msgs_py.types import FloatArray, Plan, RobotState
+
+_PLAN_INDEX_TOL = 1e-9
+"""Times this close (in plan steps) to a plan's start or end count as on it: ``t / dt`` rounds."""
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    """Gains of the tracking reference.
+
+    Attributes:
+        position_time_constant_s: ``tau``, how fast a position error is corrected (>= dt makes
+            sense; ``dt`` is dead-beat).
+        heading_time_constant_s: ``tau_heading`` of the unicycle's heading control.
+        min_heading_speed_mps: below this desired speed the unicycle does not steer, because the
+            direction of a (near) zero velocity is noise.
+    """
+
+    position_time_constant_s: float = 0.3
+    heading_time_constant_s: float = 0.2
+    min_heading_speed_mps: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if (
+            self.position_time_constant_s <= 0
+            or self.heading_time_constant_s <= 0
+            or self.min_heading_speed_mps < 0
+        ):
+            raise ValueError(f"invalid reference parameters: {self}")
+
+
+def sample_plan(plan: Plan, t_s: float) -> tuple[FloatArray, FloatArray]:
+    """Position and velocity the plan prescribes at time ``t_s``.
+
+    Positions are linearly interpolated between waypoints; before the plan's start the first
+    waypoint and after its end the last waypoint are held, with zero velocity.
+
+    Args:
+        plan: the plan (at least one waypoint).
+        t_s: query time, s (same clock as ``plan.stamp_s``).
+
+    Returns:
+        ``(position (2,), velocity (2,))`` in m and m/s.
+    """
+    positions = plan.positions_m
+    n_segments = len(positions) - 1
+    s = (t_s - plan.stamp_s) / plan.dt_s
+    if n_segments == 0 or s > n_segments + _PLAN_INDEX_TOL:
+        return positions[-1].copy(), np.zeros(2)
+    if s < -_PLAN_INDEX_TOL:
+        return positions[0].copy(), np.zeros(2)
+    # At a waypoint the velocity is that of the segment leaving it, except at the final waypoint,
+    # which the robot should still reach at speed rather than already braking for it.
+    i = min(max(int(s), 0), n_segments - 1)
+    frac = min(max(s - i, 0.0), 1.0)
+    velocity = (positions[i + 1] - positions[i]) / plan.dt_s
+    return positions[i] + frac * (positions[i + 1] - positions[i]), velocity
+
+
+class ReferenceController:
+    """Computes the tracking control ``u_r`` that the SSA then filters."""
+
+    def __init__(self, model: RobotModel, params: ReferenceParams | None = None) -> None:
+        """Set up the controller.
+
+        Args:
+            model: robot model (unicycle or holonomic) whose controls are produced.
+            params: gains; defaults if omitted.
+
+        Raises:
+            TypeError: for a robot model this controller does not know how to steer.
+        """
+        if not isinstance(model, UnicycleModel | HolonomicModel):
+            raise TypeError(f"no reference control for robot model {model.name!r}")
+        self.model = model
+        self.params = params or ReferenceParams()
+
+    def control(self, state: RobotState, plan: Plan | None, t_s: float, dt_s: float) -> FloatArray:
+        """Reference control toward the plan's position at ``t_s + dt_s``.
+
+        Args:
+            state: current robot state.
+            plan: the plan to follow; ``None`` (or no waypoints) brakes to a stop.
+            t_s: current time, s (the plan's clock).
+            dt_s: control period, s.
+
+        Returns:
+            ``u_r``, shape (2,), inside ``model.control_bounds(state, dt_s)``.
+        """
+        if plan is None or len(plan.positions_m) == 0:
+            return self.brake(state, dt_s)
+        x_plan, v_plan = sample_plan(plan, t_s + dt_s)
+        tau = self.params.position_time_constant_s
+        v_des = v_plan + (x_plan - state.position - v_plan * dt_s) / tau
+        return self._track_velocity(state, v_des, dt_s)
+
+    def brake(self, state: RobotState, dt_s: float) -> FloatArray:
+        """Control that decelerates toward rest as fast as the limits allow, without steering."""
+        return self._track_velocity(state, np.zeros(2), dt_s)
+
+    def _track_velocity(self, state: RobotState, v_des: FloatArray, dt_s: float) -> FloatArray:
+        lo, hi = self.model.control_bounds(state, dt_s)
+        v_max = self.model.limits.v_max_mps
+        if isinstance(self.model, HolonomicModel):
+            # Per-axis speed limit: scale the whole vector so the direction is kept.
+            peak = float(np.max(np.abs(v_des)))
+            if peak > v_max:
+                v_des = v_des * (v_max / peak)
+            u = (v_des - state.velocity) / dt_s
+        else:
+            speed_des = min(float(np.hypot(v_des[0], v_des[1])), v_max)
+            if speed_des < self.params.min_heading_speed_mps:
+                omega, forward = 0.0, 0.0
+            else:
+                heading_error = math.atan2(v_des[1], v_des[0]) - state.yaw_rad
+                heading_error = math.atan2(math.sin(heading_error), math.cos(heading_error))
+                omega = heading_error / self.params.heading_time_constant_s
+                forward = speed_des * max(math.cos(heading_error), 0.0)
+            u = np.array([(forward - state.speed_mps) / dt_s, omega])
+        return np.clip(u, lo, hi)

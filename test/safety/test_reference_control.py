@@ -1,0 +1,129 @@
+"""Trajectory-tracking reference: plan sampling, tracking accuracy, braking."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hdagap_msgs_py.kinematics import RobotModel
+from hdagap_msgs_py.types import Plan, RobotState
+from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
+from hdagap_sim.scenarios import get_scenario
+
+DT_S = 0.1
+UNICYCLE = get_scenario("paper-20").make_robot_model()
+HOLONOMIC = get_scenario("paper-50-holonomic").make_robot_model()
+MODELS = pytest.mark.parametrize("model", [UNICYCLE, HOLONOMIC], ids=lambda m: m.name)
+
+
+def test_sample_plan_interpolates_and_holds_the_ends() -> None:
+    plan = Plan(10.0, 0.5, np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]]))
+    x, v = sample_plan(plan, 10.25)
+    np.testing.assert_allclose(x, [0.5, 0.0])
+    np.testing.assert_allclose(v, [2.0, 0.0])
+    x, v = sample_plan(plan, 10.75)
+    np.testing.assert_allclose(x, [1.0, 1.0])
+    np.testing.assert_allclose(v, [0.0, 4.0])
+    x, v = sample_plan(plan, 9.0)
+    np.testing.assert_allclose(x, [0.0, 0.0])
+    np.testing.assert_allclose(v, [0.0, 0.0])
+    x, v = sample_plan(plan, 12.0)
+    np.testing.assert_allclose(x, [1.0, 2.0])
+    np.testing.assert_allclose(v, [0.0, 0.0])
+    x, v = sample_plan(Plan(0.0, 0.1, np.array([[3.0, 4.0]])), 0.05)
+    np.testing.assert_allclose(x, [3.0, 4.0])
+    np.testing.assert_allclose(v, [0.0, 0.0])
+
+
+def _track(
+    model: RobotModel, plan: Plan, state: RobotState, steps: int
+) -> tuple[np.ndarray, RobotState]:
+    """Closed loop with ``model.step``; returns the position error after each step."""
+    controller = ReferenceController(model)
+    errors = []
+    for i in range(steps):
+        u = controller.control(state, plan, i * DT_S, DT_S)
+        lo, hi = model.control_bounds(state, DT_S)
+        assert np.all((u >= lo) & (u <= hi))
+        state = model.step(state, model.command_from_control(state, u, DT_S), DT_S)
+        x_plan, _ = sample_plan(plan, (i + 1) * DT_S)
+        errors.append(float(np.hypot(*(state.position - x_plan))))
+    return np.array(errors), state
+
+
+@MODELS
+def test_tracks_a_straight_plan(model: RobotModel) -> None:
+    # Diagonal at 80 % of the unicycle's top speed (within the holonomic per-axis limit too).
+    steps = 300
+    speed = 0.016
+    heading = math.radians(30.0)
+    times = DT_S * np.arange(steps + 1)
+    plan = Plan(
+        0.0,
+        DT_S,
+        np.column_stack([speed * math.cos(heading) * times, speed * math.sin(heading) * times]),
+    )
+    errors, _ = _track(model, plan, RobotState(0.0, 0.0, heading, 0.0, 0.0), steps)
+    assert errors[50:].max() < 1e-4
+    assert errors.max() < 0.01
+
+
+@MODELS
+def test_tracks_a_curved_plan(model: RobotModel) -> None:
+    # Circle of radius 0.2 m at 0.015 m/s, starting at rest, tangent to the heading.
+    steps = 600
+    radius, speed = 0.2, 0.015
+    angle = speed / radius * DT_S * np.arange(steps + 1)
+    plan = Plan(
+        0.0, DT_S, np.column_stack([radius * np.sin(angle), radius * (1.0 - np.cos(angle))])
+    )
+    errors, _ = _track(model, plan, RobotState(0.0, 0.0, 0.0, 0.0, 0.0), steps)
+    assert errors[50:].max() < 1e-3
+    assert errors.max() < 0.01
+
+
+def test_unicycle_turns_toward_a_plan_behind_it_without_reversing() -> None:
+    controller = ReferenceController(UNICYCLE)
+    state = RobotState(0.0, 0.0, 0.0, 0.01, 0.0)
+    plan = Plan(0.0, DT_S, np.array([[0.0, 0.0], [-0.002, 0.0005], [-0.004, 0.001]]))
+    u = controller.control(state, plan, 0.0, DT_S)
+    assert u[0] < 0.0  # slows down: the target is behind
+    assert u[1] == pytest.approx(UNICYCLE.limits.yaw_rate_max_radps)  # turns left, at the limit
+
+
+def test_unicycle_follows_a_plan_that_starts_behind_it() -> None:
+    # The plan leads the other way: the robot must turn round and then catch up.
+    steps = 400
+    times = DT_S * np.arange(steps + 1)
+    plan = Plan(0.0, DT_S, np.column_stack([-0.015 * times, np.zeros(steps + 1)]))
+    errors, state = _track(UNICYCLE, plan, RobotState(0.0, 0.0, 0.0, 0.0, 0.0), steps)
+    assert errors[-100:].max() < 1e-3
+    assert math.cos(state.yaw_rad) == pytest.approx(-1.0, abs=1e-3)
+
+
+@MODELS
+def test_without_a_plan_the_robot_stops(model: RobotModel) -> None:
+    controller = ReferenceController(model)
+    yaw = 1.0
+    v = model.limits.v_max_mps
+    state = RobotState(0.3, -0.2, yaw, v * math.cos(yaw), v * math.sin(yaw))
+    for _ in range(10):
+        u = controller.control(state, None, 0.0, DT_S)
+        state = model.step(state, model.command_from_control(state, u, DT_S), DT_S)
+    assert state.speed_mps == pytest.approx(0.0, abs=1e-12)
+    assert state.yaw_rad == pytest.approx(yaw)
+    assert np.hypot(state.x_m - 0.3, state.y_m + 0.2) < 0.01
+
+
+def test_brake_stays_within_deceleration_limit() -> None:
+    controller = ReferenceController(UNICYCLE)
+    state = RobotState(0.0, 0.0, 0.0, 0.02, 0.0)
+    u = controller.brake(state, DT_S)
+    np.testing.assert_allclose(u, [-UNICYCLE.limits.accel_max_mps2, 0.0])
+
+
+def test_invalid_parameters_are_rejected() -> None:
+    with pytest.raises(ValueError, match="invalid reference"):
+        ReferenceParams(position_time_constant_s=0.0)
