@@ -1,0 +1,329 @@
+"""Multi-target tracking of agents: global nearest-neighbour association of Kalman tracks.
+
+Each scan's detections update a set of constant-velocity Kalman tracks
+(:mod:`hdagap_tracking.kalman`):
+
+1. **Predict** every track to the scan's stamp. A stamp earlier than the last one (a replayed
+   or restarted clock) resets the tracker and is counted.
+2. **Gate and assign.** Track ``t`` and detection ``d`` are compatible when the squared
+   Mahalanobis distance of the innovation, ``y^T S^-1 y`` with ``S = P_pos + R``, is within the
+   chi-square gate ``chi2.ppf(gate_probability, 2)``. Compatible pairs are assigned one-to-one
+   (``scipy.optimize.linear_sum_assignment``) minimising the summed negative log-likelihood
+   ``y^T S^-1 y + ln det S``: the ``ln det S`` term keeps a track that has coasted (large ``S``)
+   from taking a detection that a well-known track explains.
+3. **Update** assigned tracks; a tentative track is confirmed after ``confirm_hits`` hits. A
+   detection that may be the merged blob of its track and a missed neighbour counts with a
+   covariance widened by half their separation.
+4. **Misses.** A missed tentative track is deleted. A missed confirmed track is *expected to be
+   seen* when its predicted nearest point lies well inside the sensor range and no detection
+   explains its absence: none is nearer along its bearing (occlusion), none is within two radii
+   (agents pass through each other and the detector may see one blob). After
+   ``max_misses`` consecutive such misses the track is deleted. Otherwise it coasts: its
+   covariance grows by the model, and it is deleted once it has coasted ``max_coast_s`` or its
+   position standard deviation exceeds ``max_position_sigma_m``.
+5. **Birth.** Each detection left unassigned starts a tentative track at rest with velocity
+   standard deviation ``initial_velocity_sigma_mps`` (agents' components reach 0.02 m/s), unless
+   it lies within one radius of a confirmed track: such a detection is a fragment of that agent,
+   or an agent the scan cannot yet tell from it. Ids are never reused.
+
+Only ``(detections, stamp, sensor origin, range)`` go in: no ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from hdagap_msgs_py.types import TRACK_DTYPE, Counters, FloatArray
+from hdagap_tracking import kalman
+
+_UNASSIGNABLE = 1e9
+"""Assignment cost of a pair outside the gate."""
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Parameters of :class:`MultiTargetTracker`.
+
+    Attributes:
+        agent_radius_m: radius reported for every track, and the scale of the occlusion,
+            merge and birth rules.
+        process_noise_q_m2ps3: white-noise acceleration spectral density of the model (see
+            :mod:`hdagap_tracking.kalman`).
+        measurement_sigma_m: standard deviation of a detected centre per axis, used when
+            :meth:`MultiTargetTracker.update` gets no detection covariances. 3 mm is the
+            detector's typical error within range (1-3 mm) with some margin.
+        initial_velocity_sigma_mps: velocity standard deviation per axis of a new track. The
+            paper's velocity components are uniform in +-[0.005, 0.02] m/s (RMS 0.014 m/s);
+            0.025 m/s puts the largest at 0.8 sigma.
+        gate_probability: probability mass of the chi-square (2 dof) validation gate; 0.999
+            gives a gate of 13.8.
+        confirm_hits: updates after which a tentative track is confirmed (and reported). Three
+            scans (0.2 s) suppress the rare spurious split of one agent into two.
+        max_misses: consecutive misses, while expected to be seen, that delete a confirmed
+            track.
+        max_coast_s: longest time a confirmed track is kept without an update.
+        max_position_sigma_m: a coasting track whose position standard deviation (largest
+            axis) exceeds this is deleted: it no longer says where the agent is.
+        visibility_margin_m: a track is expected to be seen only when its predicted nearest
+            point is this much inside the sensor range. The detector drops caps whose nearest
+            point is within ~2 noise deviations of the range limit, and prediction errors add a
+            little.
+    """
+
+    agent_radius_m: float = 0.05
+    process_noise_q_m2ps3: float = kalman.DEFAULT_PROCESS_NOISE_M2PS3
+    measurement_sigma_m: float = 0.003
+    initial_velocity_sigma_mps: float = 0.025
+    gate_probability: float = 0.999
+    confirm_hits: int = 3
+    max_misses: int = 3
+    max_coast_s: float = 2.0
+    max_position_sigma_m: float = 0.05
+    visibility_margin_m: float = 0.025
+
+    def __post_init__(self) -> None:
+        checks = {
+            "agent_radius_m": self.agent_radius_m > 0,
+            "process_noise_q_m2ps3": self.process_noise_q_m2ps3 >= 0,
+            "measurement_sigma_m": self.measurement_sigma_m > 0,
+            "initial_velocity_sigma_mps": self.initial_velocity_sigma_mps > 0,
+            "gate_probability": 0 < self.gate_probability < 1,
+            "confirm_hits": self.confirm_hits >= 1,
+            "max_misses": self.max_misses >= 1,
+            "max_coast_s": self.max_coast_s >= 0,
+            "max_position_sigma_m": self.max_position_sigma_m > 0,
+            "visibility_margin_m": self.visibility_margin_m >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid tracker parameter(s) {', '.join(bad)} in {self}")
+
+
+class MultiTargetTracker:
+    """Tracks of agents from per-scan detections (see the module notes).
+
+    Attributes:
+        params: tracker parameters.
+        counters: event counts: ``tracker.births``, ``tracker.confirmations``,
+            ``tracker.deletions_missed``, ``tracker.deletions_coasted``,
+            ``tracker.deletions_uncertain``, ``tracker.births_suppressed``,
+            ``tracker.time_reset``.
+    """
+
+    def __init__(self, params: TrackerParams | None = None) -> None:
+        self.params = params or TrackerParams()
+        self.counters = Counters()
+        self._gate = float(chi2.ppf(self.params.gate_probability, 2))
+        self._next_id = 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Drop every track and forget the time. Ids keep increasing: none is ever reused."""
+        self._stamp_s: float | None = None
+        self._ids = np.zeros(0, dtype=np.uint32)
+        self._x = np.zeros((0, 4))
+        self._p = np.zeros((0, 4, 4))
+        self._hits = np.zeros(0, dtype=int)
+        self._misses = np.zeros(0, dtype=int)
+        self._last_hit_s = np.zeros(0)
+
+    def tracks(self) -> np.ndarray:
+        """Confirmed tracks at the last stamp, as a :data:`TRACK_DTYPE` table."""
+        keep = self._confirmed
+        out = np.zeros(int(keep.sum()), dtype=TRACK_DTYPE)
+        out["id"] = self._ids[keep]
+        out["x"], out["y"], out["vx"], out["vy"] = self._x[keep].T
+        out["radius"] = self.params.agent_radius_m
+        out["cov"] = self._p[keep]
+        return out
+
+    def update(
+        self,
+        detections_m: FloatArray,
+        stamp_s: float,
+        sensor_origin_xy_m: npt.ArrayLike,
+        sensor_range_m: float,
+        detection_cov_m2: FloatArray | None = None,
+    ) -> None:
+        """Advance to a scan and take in its detections.
+
+        Args:
+            detections_m: (k, 2) detected agent centres in ``odom``.
+            stamp_s: the scan's time.
+            sensor_origin_xy_m: where the scan was taken from, in ``odom``.
+            sensor_range_m: the scan's maximum range.
+            detection_cov_m2: (k, 2, 2) covariances of the detections; by default
+                ``measurement_sigma_m^2 I``.
+        """
+        prm = self.params
+        z = np.asarray(detections_m, dtype=float).reshape(-1, 2)
+        r = (
+            np.broadcast_to(prm.measurement_sigma_m**2 * np.eye(2), (len(z), 2, 2))
+            if detection_cov_m2 is None
+            else np.asarray(detection_cov_m2, dtype=float).reshape(-1, 2, 2)
+        )
+        if self._stamp_s is not None and stamp_s < self._stamp_s:
+            self.counters.incr("tracker.time_reset")
+            self.reset()
+        if self._stamp_s is not None and len(self._ids) > 0:
+            self._x, self._p = kalman.predict(
+                self._x, self._p, stamp_s - self._stamp_s, prm.process_noise_q_m2ps3
+            )
+        self._stamp_s = stamp_s
+
+        track_rows, det_rows = self._associate(z, r)
+        missed = _complement(track_rows, len(self._ids))
+        r_used = self._merge_inflated(track_rows, z[det_rows], r[det_rows], missed)
+        self._update_assigned(track_rows, z[det_rows], r_used, stamp_s)
+        self._count_misses(missed, z, np.asarray(sensor_origin_xy_m, dtype=float), sensor_range_m)
+        self._delete_stale(stamp_s)
+        self._birth(_complement(det_rows, len(z)), z, r, stamp_s)
+
+    @property
+    def _confirmed(self) -> npt.NDArray[np.bool_]:
+        return self._hits >= self.params.confirm_hits
+
+    def _associate(self, z: FloatArray, r: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+        """Gated one-to-one assignment: (track rows, detection rows) of the assigned pairs."""
+        if len(self._ids) == 0 or len(z) == 0:
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+        y = z[None, :, :] - self._x[:, None, :2]
+        s = self._p[:, None, :2, :2] + r[None, :, :, :]
+        det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+        # y^T S^-1 y with the closed-form inverse of a 2x2 matrix.
+        d2 = (
+            s[..., 1, 1] * y[..., 0] ** 2
+            - (s[..., 0, 1] + s[..., 1, 0]) * y[..., 0] * y[..., 1]
+            + s[..., 0, 0] * y[..., 1] ** 2
+        ) / det
+        gated = d2 <= self._gate
+        cost = np.where(gated, d2 + np.log(det), _UNASSIGNABLE)
+        rows, cols = linear_sum_assignment(cost)
+        ok = gated[rows, cols]
+        return rows[ok], cols[ok]
+
+    def _merge_inflated(
+        self, rows: np.ndarray, z: FloatArray, r: FloatArray, missed: np.ndarray
+    ) -> FloatArray:
+        """Measurement covariances of assigned detections, widened where agents may merge.
+
+        A detection within two radii of a missed confirmed track may be one blob of both
+        agents, its centre anywhere between them. Its covariance gains ``g g^T`` for each such
+        track, ``g`` half the predicted separation of the two tracks, so that the blob moves the
+        track it updates by about as much as it deserves.
+        """
+        others = missed[self._confirmed[missed]]
+        if len(rows) == 0 or len(others) == 0:
+            return r
+        half_gap = 0.5 * (self._x[None, others, :2] - self._x[rows, None, :2])
+        near = np.hypot(*(self._x[None, others, :2] - z[:, None]).transpose(2, 0, 1)) < (
+            2 * self.params.agent_radius_m
+        )
+        half_gap *= near[..., None]
+        return r + np.einsum("ami,amj->aij", half_gap, half_gap)
+
+    def _update_assigned(
+        self, rows: np.ndarray, z: FloatArray, r: FloatArray, stamp_s: float
+    ) -> None:
+        if len(rows) == 0:
+            return
+        self._x[rows], self._p[rows] = kalman.update(self._x[rows], self._p[rows], z, r)
+        was_confirmed = self._confirmed[rows]
+        self._hits[rows] += 1
+        self._misses[rows] = 0
+        self._last_hit_s[rows] = stamp_s
+        self.counters.incr(
+            "tracker.confirmations", int(np.count_nonzero(self._confirmed[rows] & ~was_confirmed))
+        )
+
+    def _count_misses(
+        self, rows: np.ndarray, z: FloatArray, origin: FloatArray, sensor_range_m: float
+    ) -> None:
+        """Count misses of tracks expected to be seen; delete missed tentative tracks."""
+        if len(rows) == 0:
+            return
+        prm = self.params
+        # Positions relative to the sensor as complex numbers: bearings compare by products.
+        rel = self._x[rows, 0] + 1j * self._x[rows, 1] - complex(origin[0], origin[1])
+        dist = np.abs(rel)
+        in_range = dist - prm.agent_radius_m < sensor_range_m - prm.visibility_margin_m
+        explained = np.zeros(len(rows), dtype=bool)
+        if len(z) > 0:
+            det_rel = z[:, 0] + 1j * z[:, 1] - complex(origin[0], origin[1])
+            det_dist = np.abs(det_rel)
+            merged = np.abs(rel[:, None] - det_rel[None, :]) < 2 * prm.agent_radius_m
+            bearing_gap = np.abs(np.angle(rel[:, None] * det_rel.conjugate()[None, :]))
+            shadow = np.arcsin(np.minimum(prm.agent_radius_m / det_dist, 1.0))
+            occluded = (det_dist[None, :] < dist[:, None]) & (bearing_gap < shadow[None, :])
+            explained = np.any(merged | occluded, axis=1)
+        expected = in_range & ~explained
+        self._misses[rows[expected]] += 1
+        tentative = rows[~self._confirmed[rows]]
+        self._remove(tentative)
+
+    def _delete_stale(self, stamp_s: float) -> None:
+        prm = self.params
+        confirmed = self._confirmed
+        missed = confirmed & (self._misses >= prm.max_misses)
+        coasted = confirmed & ~missed & (stamp_s - self._last_hit_s > prm.max_coast_s)
+        sigma2 = kalman.eigenvalues_2x2(self._p[:, :2, :2])[:, 0]
+        uncertain = confirmed & ~missed & ~coasted & (sigma2 > prm.max_position_sigma_m**2)
+        self.counters.incr("tracker.deletions_missed", int(np.count_nonzero(missed)))
+        self.counters.incr("tracker.deletions_coasted", int(np.count_nonzero(coasted)))
+        self.counters.incr("tracker.deletions_uncertain", int(np.count_nonzero(uncertain)))
+        self._remove(np.flatnonzero(missed | coasted | uncertain))
+
+    def _birth(self, cols: np.ndarray, z: FloatArray, r: FloatArray, stamp_s: float) -> None:
+        prm = self.params
+        if len(cols) == 0:
+            return
+        confirmed_xy = self._x[self._confirmed, :2]
+        if len(confirmed_xy) > 0:
+            near = np.hypot(*(z[cols, None] - confirmed_xy[None]).transpose(2, 0, 1)).min(axis=1)
+            fragment = near < prm.agent_radius_m
+            self.counters.incr("tracker.births_suppressed", int(np.count_nonzero(fragment)))
+            cols = cols[~fragment]
+        n = len(cols)
+        if n == 0:
+            return
+        x = np.zeros((n, 4))
+        x[:, :2] = z[cols]
+        p = np.zeros((n, 4, 4))
+        p[:, :2, :2] = r[cols]
+        p[:, 2, 2] = p[:, 3, 3] = prm.initial_velocity_sigma_mps**2
+        ids = np.arange(self._next_id, self._next_id + n, dtype=np.uint32)
+        self._next_id += n
+        self._ids = np.concatenate([self._ids, ids])
+        self._x = np.concatenate([self._x, x])
+        self._p = np.concatenate([self._p, p])
+        self._hits = np.concatenate([self._hits, np.ones(n, dtype=int)])
+        self._misses = np.concatenate([self._misses, np.zeros(n, dtype=int)])
+        self._last_hit_s = np.concatenate([self._last_hit_s, np.full(n, stamp_s)])
+        self.counters.incr("tracker.births", n)
+        # A track born confirmed (confirm_hits = 1) counts as confirmed at once.
+        if prm.confirm_hits <= 1:
+            self.counters.incr("tracker.confirmations", n)
+
+    def _remove(self, rows: np.ndarray) -> None:
+        if len(rows) == 0:
+            return
+        keep = np.ones(len(self._ids), dtype=bool)
+        keep[rows] = False
+        self._ids = self._ids[keep]
+        self._x = self._x[keep]
+        self._p = self._p[keep]
+        self._hits = self._hits[keep]
+        self._misses = self._misses[keep]
+        self._last_hit_s = self._last_hit_s[keep]
+
+
+def _complement(rows: np.ndarray, n: int) -> np.ndarray:
+    """Indices in ``range(n)`` not in ``rows``."""
+    mask = np.ones(n, dtype=bool)
+    mask[rows] = False
+    return np.flatnonzero(mask)

@@ -1,0 +1,128 @@
+"""Robust safe distances from track uncertainty (paper section V, algorithm 2).
+
+For track ``j`` with state covariance ``Sigma_0`` the constant-velocity model predicts, ``i``
+steps of ``dt`` ahead,
+
+    Sigma_i = F^i Sigma_0 (F^i)^T + sum_{k<i} F^k Q (F^k)^T,
+
+and because the process noise is continuous white acceleration both terms are closed forms
+of ``t = i dt``: ``F^i = F(t)`` and the accumulated noise is ``Q(t)`` (see
+:mod:`hdagap_tracking.kalman`). With ``lambda_1, lambda_2`` the eigenvalues of the position
+block ``Sigma_{i,o}`` and ``k_eps`` the ``1 - eps`` quantile of chi-square with 2 degrees of
+freedom, the error of the predicted centre satisfies (theorem 1)
+
+    P(|Delta o_i| <= sum_n sqrt(k_eps lambda_n)) >= 1 - eps,
+
+since ``Delta o_i^T Sigma_{i,o}^-1 Delta o_i <= k_eps`` (probability ``1 - eps``) is an ellipse with
+semi-axes ``sqrt(k_eps lambda_n)``, inside the disc of radius ``sqrt(k_eps lambda_1)`` and so inside
+the one of the sum. The robust safe distance is
+
+    d_safe[j, i] = min(r_ins + sum_n sqrt(k_eps lambda_n), d_safe_max),
+
+used by the planner in place of ``r_ins``. The first step at which some track's uncapped value
+reaches the cap is where the prediction stops being useful: the planner replans after that
+many steps. A value of 0 (a track already too uncertain now) asks for a replan at once; the
+planner decides how to honour it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.stats import chi2
+
+from hdagap_msgs_py.types import SafeDistances
+from hdagap_tracking import kalman
+
+
+@dataclass(frozen=True)
+class UncertaintyParams:
+    """Parameters of :func:`robust_safe_distances`.
+
+    Attributes:
+        horizon_steps: ``N``, the planning horizon in steps (the paper's 30).
+        dt_s: step of the horizon (the paper's 0.1 s).
+        epsilon: allowed probability that an agent lies beyond its bound (the paper's 0.05,
+            ``k_eps = 5.99``).
+        r_ins_m: inflated radius without uncertainty: the collision distance 0.05 m plus a
+            0.01 m margin.
+        d_safe_max_m: upper bound on the safe distance. 0.12 m lets a well-tracked agent (a few
+            mm/s of velocity uncertainty) stay below it over the 3 s horizon while a freshly
+            confirmed track reaches it after about a second.
+        process_noise_q_m2ps3: process noise of the prediction; it must match the tracker's.
+    """
+
+    horizon_steps: int = 30
+    dt_s: float = 0.1
+    epsilon: float = 0.05
+    r_ins_m: float = 0.06
+    d_safe_max_m: float = 0.12
+    process_noise_q_m2ps3: float = kalman.DEFAULT_PROCESS_NOISE_M2PS3
+
+    def __post_init__(self) -> None:
+        checks = {
+            "horizon_steps": self.horizon_steps >= 0,
+            "dt_s": self.dt_s > 0,
+            "epsilon": 0 < self.epsilon < 1,
+            "r_ins_m": self.r_ins_m >= 0,
+            "d_safe_max_m": self.d_safe_max_m >= self.r_ins_m,
+            "process_noise_q_m2ps3": self.process_noise_q_m2ps3 >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid uncertainty parameter(s) {', '.join(bad)} in {self}")
+
+
+@lru_cache(maxsize=16)
+def chi_square_bound(epsilon: float, dof: int = 2) -> float:
+    """``k_eps`` with ``P(chi2_dof <= k_eps) = 1 - epsilon`` (5.9915 for 0.05 and 2 dof).
+
+    Cached: ``scipy.stats`` takes longer than the whole safe-distance computation.
+    """
+    return float(chi2.ppf(1.0 - epsilon, dof))
+
+
+def robust_safe_distances(
+    tracks: np.ndarray, params: UncertaintyParams, stamp_s: float
+) -> SafeDistances:
+    """Robust safe distance of every track at every horizon step (algorithm 2).
+
+    Args:
+        tracks: a :data:`~hdagap_msgs_py.types.TRACK_DTYPE` table; ``cov`` is each track's
+            state covariance at ``stamp_s``.
+        params: uncertainty parameters.
+        stamp_s: time of the tracks, which is step 0.
+
+    Returns:
+        ``d_safe_m[j, i]`` for steps ``i = 0..N`` and the replan step.
+    """
+    n_steps = params.horizon_steps
+    if len(tracks) == 0:
+        return SafeDistances.empty(stamp_s, params.dt_s, n_steps)
+    t = params.dt_s * np.arange(n_steps + 1)
+    f = kalman.transition_matrix(t)
+    # (tracks, steps, 4, 4): Sigma_i = F(t_i) Sigma_0 F(t_i)^T + Q(t_i).
+    sigma = (
+        f[None] @ tracks["cov"][:, None] @ np.swapaxes(f, -1, -2)[None]
+        + kalman.process_noise(t, params.process_noise_q_m2ps3)[None]
+    )
+    spread = position_bound_m(sigma[..., :2, :2], chi_square_bound(params.epsilon))
+    uncapped = params.r_ins_m + spread
+    reached = np.any(uncapped >= params.d_safe_max_m, axis=0)
+    replan_step = int(np.argmax(reached)) if np.any(reached) else n_steps
+    return SafeDistances(
+        stamp_s=stamp_s,
+        dt_s=params.dt_s,
+        track_ids=tracks["id"].astype(np.uint32),
+        d_safe_m=np.minimum(uncapped, params.d_safe_max_m),
+        replan_step=replan_step,
+    )
+
+
+def position_bound_m(position_cov_m2: np.ndarray, k_eps: float) -> np.ndarray:
+    """``sum_n sqrt(k_eps lambda_n)`` for symmetric (..., 2, 2) position covariances."""
+    # Clipped at 0: rounding can leave the smaller eigenvalue of a singular matrix at -1e-20.
+    lam = np.maximum(kalman.eigenvalues_2x2(position_cov_m2), 0.0)
+    return np.sqrt(k_eps * lam).sum(axis=-1)
