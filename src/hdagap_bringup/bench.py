@@ -1,0 +1,173 @@
+"""In-process benchmark: many lockstep episodes per mode, aggregated like the paper's tables.
+
+Episode ``i`` of a run seeded ``s`` uses :func:`~hdagap_bringup.episode.episode_seed` ``(s, i)``,
+and planning latency is modelled in control steps, so the outcomes depend on the command line
+only, never on ``--workers`` or machine load. Compute times are measured, and are the only
+numbers that vary between runs.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import platform
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from hdagap_bringup.episode import episode_seed, run_episode
+from hdagap_bringup.stack import TIMED_MODULES, StackParams
+from hdagap_sim.scenarios import Scenario
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+@dataclass(frozen=True)
+class _Task:
+    scenario: Scenario
+    mode: str
+    index: int
+    seed: int
+
+
+def _run_task(task: _Task) -> tuple[str, int, dict[str, Any], dict[str, list[float]]]:
+    params = StackParams.for_scenario(task.scenario, task.mode)
+    result = run_episode(task.scenario, episode_seed(task.seed, task.index), params)
+    summary = result.summary()
+    summary["index"] = task.index
+    return task.mode, task.index, summary, result.timings_s
+
+
+def _percentiles_ms(samples: Sequence[float]) -> dict[str, float | None]:
+    if not samples:
+        return {"median": None, "p99": None, "n": 0}
+    arr = 1e3 * np.asarray(samples)
+    return {
+        "median": round(float(np.median(arr)), 4),
+        "p99": round(float(np.percentile(arr, 99)), 4),
+        "n": len(arr),
+    }
+
+
+def aggregate(episodes: list[dict[str, Any]], timings: dict[str, list[float]]) -> dict[str, Any]:
+    """Rates, steps, separation, compute times and counters over one mode's episodes."""
+    n = len(episodes)
+    outcomes = [e["outcome"] for e in episodes]
+    success_steps = [e["steps"] for e in episodes if e["outcome"] == "success"]
+    success_times = [e["time_s"] for e in episodes if e["outcome"] == "success"]
+    clearances = [e["min_clearance_m"] for e in episodes]
+    counters: dict[str, int] = {}
+    for e in episodes:
+        for k, v in e["counters"].items():
+            counters[k] = counters.get(k, 0) + v
+    report: dict[str, Any] = {"episodes": n}
+    for o in OUTCOMES:
+        report[f"{o}_rate"] = outcomes.count(o) / n if n else 0.0
+    report["mean_steps_success"] = float(np.mean(success_steps)) if success_steps else None
+    report["mean_time_to_goal_s"] = float(np.mean(success_times)) if success_times else None
+    report["min_separation"] = float(np.median(clearances)) if clearances else None
+    report["min_separation_worst"] = float(np.min(clearances)) if clearances else None
+    report["timing_ms"] = {m: _percentiles_ms(timings.get(m, [])) for m in TIMED_MODULES}
+    report["counters"] = dict(sorted(counters.items()))
+    report["per_episode"] = sorted(
+        ({k: e[k] for k in ("index", "seed", "outcome", "steps", "min_clearance_m")} for e in episodes),
+        key=lambda e: e["index"],
+    )
+    return report
+
+
+def run_benchmark(
+    scenario: Scenario,
+    modes: Iterable[str],
+    episodes: int,
+    seed: int,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, dict[str, Any]]:
+    """Run ``episodes`` episodes per mode; returns one aggregated report per mode."""
+    modes = list(modes)
+    tasks = [_Task(scenario, m, i, seed) for m in modes for i in range(episodes)]
+    per_mode: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
+    timings: dict[str, dict[str, list[float]]] = {m: {t: [] for t in TIMED_MODULES} for m in modes}
+    bar = tqdm(total=len(tasks), desc=f"{scenario.name}", unit="ep", disable=not progress)
+    counts = {o: 0 for o in OUTCOMES}
+
+    def collect(item: tuple[str, int, dict[str, Any], dict[str, list[float]]]) -> None:
+        mode, _, summary, times = item
+        per_mode[mode].append(summary)
+        for k, v in times.items():
+            timings[mode][k].extend(v)
+        counts[summary["outcome"]] += 1
+        bar.set_postfix(counts, refresh=False)
+        bar.update()
+
+    if workers <= 1:
+        for task in tasks:
+            collect(_run_task(task))
+    else:
+        # One BLAS thread per worker: the work is many small arrays, and the cores are the workers'.
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for item in pool.imap_unordered(_run_task, tasks):
+                collect(item)
+    bar.close()
+    return {m: aggregate(per_mode[m], timings[m]) for m in modes}
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> str:
+    """Outcomes per mode, shaped like the paper's tables I and II, plus compute times."""
+    lines = [
+        f"Scenario `{scenario.name}` ({scenario.n_agents} agents, {scenario.robot_model} robot)",
+        "",
+        "| mode | episodes | success | collision | timeout | mean steps (success) "
+        "| min separation (median) | plan_total ms (median / p99) | ssa ms (median) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for mode, r in reports.items():
+        steps = f"{r['mean_steps_success']:.0f}" if r["mean_steps_success"] is not None else "-"
+        sep = f"{r['min_separation']:.4f} m" if r["min_separation"] is not None else "-"
+        plan = r["timing_ms"]["plan_total"]
+        ssa = r["timing_ms"]["ssa"]
+        plan_s = f"{plan['median']:.2f} / {plan['p99']:.2f}" if plan["median"] is not None else "-"
+        ssa_s = f"{ssa['median']:.3f}" if ssa["median"] is not None else "-"
+        lines.append(
+            f"| {mode} | {r['episodes']} | {_pct(r['success_rate'])} | {_pct(r['collision_rate'])} "
+            f"| {_pct(r['timeout_rate'])} | {steps} | {sep} | {plan_s} | {ssa_s} |"
+        )
+    return "\n".join(lines)
+
+
+def build_report(
+    scenario: Scenario,
+    reports: dict[str, dict[str, Any]],
+    seed: int,
+    command: list[str],
+) -> dict[str, Any]:
+    """The JSON document: one mode flat at the top level, several under ``modes``."""
+    header: dict[str, Any] = {
+        "scenario": scenario.name,
+        "scenario_params": {k: v for k, v in scenario.__dict__.items()},
+        "seed": seed,
+        "command": " ".join(command),
+        "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
+    }
+    if len(reports) == 1:
+        (mode, report), = reports.items()
+        return {**header, "mode": mode, **report}
+    return {**header, "modes": reports}
+
+
+def write_json(path: Path, document: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(document, indent=2, default=float) + "\n")

@@ -1,0 +1,59 @@
+"""A few-episode benchmark: the JSON report is complete and the outcomes are reproducible."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hdagap_bringup.cli import main
+
+ARGS = ["bench", "--scenario", "paper-20", "--agents", "12", "--episodes", "3", "--seed", "7", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def reports(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    one, two = out / "w1.json", out / "w2.json"
+    assert main([*ARGS, "--workers", "1", "--json", str(one)]) == 0
+    assert main([*ARGS, "--workers", "2", "--json", str(two)]) == 0
+    return json.loads(one.read_text()), json.loads(two.read_text())
+
+
+def test_report_has_the_documented_fields(reports):
+    r, _ = reports
+    assert r["scenario"] == "paper-20" and r["mode"] == "full" and r["episodes"] == 3
+    rates = r["success_rate"] + r["collision_rate"] + r["timeout_rate"]
+    assert rates == pytest.approx(1.0)
+    assert r["scenario_params"]["n_agents"] == 12
+    for module in ("detect_track", "uncertainty", "dagap", "cfs", "plan_total", "ssa"):
+        t = r["timing_ms"][module]
+        assert t["n"] > 0 and 0 < t["median"] <= t["p99"]
+    assert isinstance(r["min_separation"], float)
+    assert r["counters"]["plans"] > 0
+    assert [e["index"] for e in r["per_episode"]] == [0, 1, 2]
+    if r["success_rate"] > 0:
+        assert r["mean_steps_success"] > 0
+
+
+def test_same_seed_same_outcomes_whatever_the_workers(reports):
+    one, two = reports
+    keys = ("seed", "outcome", "steps", "min_clearance_m")
+    assert [{k: e[k] for k in keys} for e in one["per_episode"]] == [
+        {k: e[k] for k in keys} for e in two["per_episode"]
+    ]
+
+
+def test_mode_all_reports_every_ablation(tmp_path):
+    path = tmp_path / "all.json"
+    args = ["bench", "--scenario", "paper-20", "--agents", "5", "--episodes", "1", "--seed", "1", "--no-progress"]
+    assert main([*args, "--mode", "all", "--json", str(path)]) == 0
+    doc = json.loads(path.read_text())
+    assert set(doc["modes"]) == {"sgap", "dagap", "dagap_cfs", "full"}
+    assert doc["modes"]["sgap"]["counters"].get("safety_modified", 0) == 0  # no SSA outside full
+
+
+def test_bad_configuration_exits_2(capsys):
+    assert main(["bench", "--scenario", "nope", "--episodes", "1"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    assert main(["bench", "--agents", "-3", "--episodes", "1"]) == 2
