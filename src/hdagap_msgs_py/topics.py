@@ -1,0 +1,77 @@
+"""The graph's contract: topic names, their ROS message types, QoS and frame ids.
+
+Pure data (no rclpy import): nodes build their QoS profiles from :class:`QosSpec`, the recorder
+and the player take their topic list from :data:`TOPICS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+SCAN = "/scan"
+ODOM = "/odom"
+GOAL_POSE = "/goal_pose"
+CLOCK = "/clock"
+CMD_VEL = "/cmd_vel"
+TF = "/tf"
+TRACKS = "/hdagap/tracks"
+SAFE_DISTANCES = "/hdagap/safe_distances"
+PLAN = "/hdagap/plan"
+MARKERS = "/hdagap/markers"
+GROUND_TRUTH = "/hdagap/ground_truth"
+
+FRAME_MAP = "map"
+FRAME_ODOM = "odom"
+FRAME_BASE_LINK = "base_link"
+FRAME_BASE_SCAN = "base_scan"
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """What a node needs to build an ``rclpy.qos.QoSProfile`` for a topic.
+
+    Attributes:
+        reliability: ``best_effort`` for sensor data, ``reliable`` otherwise.
+        depth: history depth (keep-last).
+        transient_local: whether late joiners get the last message (latched, e.g. the goal).
+    """
+
+    reliability: Literal["reliable", "best_effort"] = "reliable"
+    depth: int = 10
+    transient_local: bool = False
+
+
+SENSOR_QOS = QosSpec("best_effort", depth=5)
+RELIABLE_QOS = QosSpec("reliable", depth=10)
+LATCHED_QOS = QosSpec("reliable", depth=1, transient_local=True)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One graph topic: its name, ROS type (``pkg/msg/Name``) and QoS."""
+
+    name: str
+    type_name: str
+    qos: QosSpec
+
+
+TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec(SCAN, "sensor_msgs/msg/LaserScan", SENSOR_QOS),
+    TopicSpec(ODOM, "nav_msgs/msg/Odometry", RELIABLE_QOS),
+    TopicSpec(GOAL_POSE, "geometry_msgs/msg/PoseStamped", LATCHED_QOS),
+    TopicSpec(CLOCK, "rosgraph_msgs/msg/Clock", RELIABLE_QOS),
+    TopicSpec(CMD_VEL, "geometry_msgs/msg/Twist", RELIABLE_QOS),
+    TopicSpec(TRACKS, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
+    TopicSpec(SAFE_DISTANCES, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
+    TopicSpec(PLAN, "nav_msgs/msg/Path", RELIABLE_QOS),
+    TopicSpec(MARKERS, "visualization_msgs/msg/MarkerArray", RELIABLE_QOS),
+    TopicSpec(GROUND_TRUTH, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
+)
+"""Every topic of the graph, all recorded. ``/tf`` is not among them: no tf2_msgs wheel exists,
+so the recorder writes it itself from ``/odom``."""
+
+TOPICS_BY_NAME = {t.name: t for t in TOPICS}
+
+SENSOR_INPUTS = (SCAN, ODOM, CLOCK, GOAL_POSE)
+"""What a robot (or the simulator) provides; ``replay --live-stack`` plays only these."""
