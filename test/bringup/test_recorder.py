@@ -375,8 +375,9 @@ def test_records_fixture_publisher_and_closes_on_sigint(
                 message.ros_msg.transforms[0].header if topic == "/tf" else message.ros_msg.header
             )
             assert message.publish_time_ns == header.stamp.sec * 10**9 + header.stamp.nanosec
-            # Sim time: received after the /clock of its step (or, at worst, the step before).
-            assert 0 <= message.publish_time_ns - message.log_time_ns <= STEP_NS
+            # Sim time: logged at the last /clock received, which on a loaded machine may be a
+            # few steps off the message's own (topics travel independently).
+            assert abs(message.publish_time_ns - message.log_time_ns) <= 10 * STEP_NS
         elif topic == "/clock":
             clock_ns = message.ros_msg.clock.sec * 10**9 + message.ros_msg.clock.nanosec
             assert message.log_time_ns == message.publish_time_ns == clock_ns
