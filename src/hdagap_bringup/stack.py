@@ -1,15 +1,24 @@
-"""The navigation stack composed in one process, in lockstep: what the node graph runs, minus DDS.
+"""The navigation stack: one pure core per node, and their lockstep composition in one process.
 
-Per control step, exactly as the nodes do it: detect agents in the scan and update the tracks
-(tracking node); when the planning schedule says so, compute robust safe distances (uncertainty
-node) and a plan (planner node) that takes over ``latency_steps`` later; then reference tracking +
-SSA turn the active plan into a velocity command (safety node). Only the scan, the odometry and
-the goal go in; ground truth never does.
+The graph's nodes and the in-process benchmark run the same cores:
+
+* :class:`TrackingCore` (tracking node): detect agents in the scan, update the Kalman tracks;
+* :func:`~hdagap_tracking.uncertainty.robust_safe_distances` (uncertainty node);
+* :class:`PlanningCore` (planner node): when the planning schedule says so, a plan from the
+  tracks, their safe distances and the odometry, which takes over ``latency_steps`` later;
+* :class:`SafetyCore` (safety node): adopts each plan once the clock reaches its stamp, then
+  reference tracking + SSA turn the active plan into the velocity command.
+
+:class:`NavigationStack` composes them per control step, exactly as the graph does in lockstep,
+and feeds them what the nodes would decode from the messages (:mod:`hdagap_msgs_py.wire`): times
+in nanoseconds, float32 scans, odometry via its quaternion and body-frame twist, plans via
+``nav_msgs/Path``. Only the scan, the odometry and the goal go in; ground truth never does.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -17,12 +26,15 @@ import numpy as np
 from hdagap_msgs_py.kinematics import RobotModel
 from hdagap_msgs_py.types import (
     Counters,
+    FloatArray,
     LaserScanData,
     Plan,
     RobotState,
+    SafeDistances,
     VelocityCommand,
     empty_tracks,
 )
+from hdagap_msgs_py.wire import wire_plan, wire_scan, wire_state
 from hdagap_planner.planner import MODES, HDAGapPlanner, PlannerParams, PlanResult
 from hdagap_planner.schedule import PlanningSchedule, ScheduleParams, predicted_start
 from hdagap_safety.controller import SafetyController
@@ -84,6 +96,217 @@ class StackParams:
         )
 
 
+class TrackingCore:
+    """Scan + odometry -> confirmed tracks (the tracking node's work).
+
+    Attributes:
+        tracker: the multi-target tracker (its counters are the tracking node's).
+        timings_s: ``detect_track`` compute time per scan, s.
+    """
+
+    def __init__(self, detector: DetectorParams, tracker: TrackerParams) -> None:
+        self.detector = detector
+        self.tracker = MultiTargetTracker(tracker)
+        self.timings_s: dict[str, list[float]] = {"detect_track": []}
+
+    def step(self, scan: LaserScanData, odom: RobotState) -> np.ndarray:
+        """Update the tracks with one scan taken at ``odom``'s pose; returns the track table."""
+        c0 = time.perf_counter()
+        detections, covariances = detect_agents_with_covariance(scan, odom, self.detector)
+        self.tracker.update(detections, scan.stamp_s, odom.position, scan.range_max_m, covariances)
+        tracks = self.tracker.tracks()
+        self.timings_s["detect_track"].append(time.perf_counter() - c0)
+        return tracks
+
+
+class PlanningCore:
+    """The planner node's work: the planning schedule, DAGap + CFS, and the active plan.
+
+    Control steps are numbered by time (``round(stamp / dt)``), so the node and the in-process
+    stack count them alike. A plan started at step ``t`` is stamped ``t + latency_steps``: the
+    time it takes over, which is when :class:`SafetyCore` adopts it. The core keeps the plan that
+    is active at each step itself, since the next plan starts from where that one will have led
+    the robot (:func:`~hdagap_planner.schedule.predicted_start`).
+
+    Attributes:
+        goal_xy_m: the goal in ``odom`` (m), or ``None`` until one is known.
+        active_plan: the plan steering the robot at the last step.
+        last_result: the latest plan that took over, with what explains it.
+        counters: ``plans``, ``straight_line``, ``no_open_gap``, ``cfs_failed``.
+        timings_s: ``dagap``, ``cfs`` and ``plan`` compute times per plan, s.
+    """
+
+    def __init__(
+        self,
+        planner: PlannerParams,
+        schedule: ScheduleParams,
+        goal_xy_m: tuple[float, float] | None = None,
+    ) -> None:
+        self.params = planner
+        self.schedule_params = schedule
+        self.planner = HDAGapPlanner(planner)
+        self.schedule = PlanningSchedule(schedule)
+        self.goal_xy_m: FloatArray | None = (
+            None if goal_xy_m is None else np.asarray(goal_xy_m, float)
+        )
+        self.active_plan: Plan | None = None
+        self.pending: PlanResult | None = None
+        self.last_result: PlanResult | None = None
+        self.counters = Counters()
+        self.timings_s: dict[str, list[float]] = {"dagap": [], "cfs": [], "plan": []}
+
+    def step_index(self, stamp_s: float) -> int:
+        """The control step of a time on the plan's clock."""
+        return round(stamp_s / self.params.dt_s)
+
+    def due(self, stamp_s: float) -> bool:
+        """Whether the step at ``stamp_s`` starts a plan (then it needs the safe distances)."""
+        return self.schedule.start_due(self.step_index(stamp_s))
+
+    def step(
+        self,
+        stamp_s: float,
+        odom: RobotState,
+        tracks: np.ndarray,
+        safe: SafeDistances | None,
+    ) -> PlanResult | None:
+        """Advance the schedule to the step at ``stamp_s``; plan if it is due.
+
+        Args:
+            stamp_s: time of the tracks (the control step's time), s.
+            odom: robot state at ``stamp_s``.
+            tracks: the track table at ``stamp_s``.
+            safe: robust safe distances of ``tracks``; required when :meth:`due`.
+
+        Returns:
+            The new plan (stamped with the time it takes over), or ``None`` if none started.
+
+        Raises:
+            ValueError: a plan is due but ``safe`` is missing or no goal is known.
+        """
+        t = self.step_index(stamp_s)
+        self._deliver(t)
+        result = None
+        if self.schedule.start_due(t):
+            if safe is None or self.goal_xy_m is None:
+                raise ValueError("a plan is due: it needs the safe distances and a goal")
+            c0 = time.perf_counter()
+            start_s = stamp_s + self.schedule_params.latency_steps * self.params.dt_s
+            start_xy = predicted_start(odom.position, self.active_plan, stamp_s, start_s)
+            result = self.planner.plan(start_xy, start_s, tracks, stamp_s, safe, self.goal_xy_m)
+            self.timings_s["plan"].append(time.perf_counter() - c0)
+            self.timings_s["dagap"].append(result.timing_s["dagap"])
+            self.timings_s["cfs"].append(result.timing_s["cfs"])
+            self.counters.incr("plans")
+            for flag in ("straight_line", "no_open_gap", "cfs_failed"):
+                if getattr(result, flag):
+                    self.counters.incr(flag)
+            self.pending = result
+            self.schedule.started(t, safe.replan_step)
+            # With no latency the plan steers from this very step.
+            self._deliver(t)
+        return result
+
+    def _deliver(self, t: int) -> None:
+        if self.pending is not None and self.schedule.delivery_due(t):
+            self.active_plan = self.pending.plan
+            self.last_result = self.pending
+            self.pending = None
+
+
+class SafetyCore:
+    """The safety node's work: adopt plans when they take over, then reference + SSA.
+
+    Attributes:
+        controller: reference tracking + SSA (its counters are the safety node's).
+        active_plan: the plan being followed, or ``None``.
+        counters: ``ssa_modified``, ``ssa_infeasible``.
+        timings_s: ``ssa`` compute time per control step, s.
+    """
+
+    def __init__(
+        self,
+        model: RobotModel,
+        reference: ReferenceParams,
+        ssa: SSAParams,
+        dt_s: float,
+        *,
+        uses_ssa: bool = True,
+        goal_xy_m: tuple[float, float] | None = None,
+        goal_tolerance_m: float = 0.02,
+    ) -> None:
+        if dt_s <= 0:
+            raise ValueError(f"control period dt_s must be > 0, got {dt_s}")
+        self.dt_s = dt_s
+        self.uses_ssa = uses_ssa
+        self.controller = SafetyController(
+            model, reference, ssa, goal_xy=goal_xy_m, goal_tolerance_m=goal_tolerance_m
+        )
+        self.active_plan: Plan | None = None
+        self._waiting: list[Plan] = []
+        self._no_tracks = empty_tracks()
+        self.counters = Counters()
+        self.timings_s: dict[str, list[float]] = {"ssa": []}
+
+    def set_goal(self, goal_xy_m: tuple[float, float]) -> None:
+        self.controller.goal_xy = goal_xy_m
+
+    def offer(self, plan: Plan) -> None:
+        """A new plan: it is adopted at the first step at or after its stamp."""
+        self._waiting.append(plan)
+        self._waiting.sort(key=lambda p: p.stamp_s)
+
+    def step(self, stamp_s: float, odom: RobotState, tracks: np.ndarray) -> VelocityCommand:
+        """The velocity command of the control step at ``stamp_s``."""
+        # Half a step of slack: a stamp computed as t + latency may round either side of the
+        # step's own nanosecond time, and the plan belongs to that step either way.
+        due = [p for p in self._waiting if p.stamp_s <= stamp_s + 0.5 * self.dt_s]
+        if due:
+            self.active_plan = due[-1]
+            self._waiting = self._waiting[len(due) :]
+        c0 = time.perf_counter()
+        agents = tracks if self.uses_ssa else self._no_tracks
+        cmd, info = self.controller.step(odom, self.active_plan, agents, stamp_s, self.dt_s)
+        self.timings_s["ssa"].append(time.perf_counter() - c0)
+        if info.infeasible:
+            self.counters.incr("ssa_infeasible")
+        if info.modified:
+            self.counters.incr("ssa_modified")
+        return cmd
+
+
+class OdometryBuffer:
+    """Recent odometry, to pair a scan or a track table with the robot state of its time.
+
+    A message stamped ``T`` is paired once odometry stamped ``T`` or later has arrived (odometry
+    comes in order, so nothing older is still on its way), with the latest state stamped at or
+    before ``T``: in the simulator that is the state of the very step.
+    """
+
+    def __init__(self, capacity: int = 200) -> None:
+        self._states: deque[RobotState] = deque(maxlen=capacity)
+
+    def add(self, state: RobotState) -> None:
+        self._states.append(state)
+
+    @property
+    def latest(self) -> RobotState | None:
+        return self._states[-1] if self._states else None
+
+    def pair(self, stamp_s: float) -> RobotState | None:
+        """The state for a message stamped ``stamp_s``, or ``None`` while it may still come."""
+        if not self._states or self._states[-1].stamp_s < stamp_s:
+            return None
+        return self.at_or_before(stamp_s)
+
+    def at_or_before(self, stamp_s: float) -> RobotState | None:
+        """The latest state stamped at or before ``stamp_s`` (``None`` if there is none)."""
+        for state in reversed(self._states):
+            if state.stamp_s <= stamp_s:
+                return state
+        return None
+
+
 class NavigationStack:
     """Tracking, uncertainty, planning and safety for one robot, stepped in lockstep."""
 
@@ -93,76 +316,76 @@ class NavigationStack:
         self.params = params
         self.dt_s = dt_s
         self.goal_xy_m = np.asarray(goal_xy_m, dtype=float)
-        self.tracker = MultiTargetTracker(params.tracker)
-        self.planner = HDAGapPlanner(params.planner)
-        self.schedule = PlanningSchedule(params.schedule)
-        self.safety = SafetyController(
+        goal = (float(goal_xy_m[0]), float(goal_xy_m[1]))
+        self.tracking = TrackingCore(params.detector, params.tracker)
+        self.planning = PlanningCore(params.planner, params.schedule, goal)
+        self.safety_core = SafetyCore(
             model,
             params.reference,
             params.ssa,
-            goal_xy=(float(goal_xy_m[0]), float(goal_xy_m[1])),
+            dt_s,
+            uses_ssa=params.uses_ssa,
+            goal_xy_m=goal,
             goal_tolerance_m=params.goal_tolerance_m,
         )
-        self.active_plan: Plan | None = None
-        self.pending: PlanResult | None = None
-        self.last_result: PlanResult | None = None
         self.step_index = 0
         self.timings_s: dict[str, list[float]] = {m: [] for m in TIMED_MODULES}
-        self.counters = Counters()
-        self._no_tracks = empty_tracks()
+
+    @property
+    def tracker(self) -> MultiTargetTracker:
+        return self.tracking.tracker
+
+    @property
+    def planner(self) -> HDAGapPlanner:
+        return self.planning.planner
+
+    @property
+    def schedule(self) -> PlanningSchedule:
+        return self.planning.schedule
+
+    @property
+    def pending(self) -> PlanResult | None:
+        return self.planning.pending
+
+    @property
+    def safety(self) -> SafetyController:
+        return self.safety_core.controller
+
+    @property
+    def active_plan(self) -> Plan | None:
+        return self.safety_core.active_plan
+
+    @property
+    def last_result(self) -> PlanResult | None:
+        return self.planning.last_result
+
+    @property
+    def counters(self) -> Counters:
+        """Planning and SSA event counters (the tracker and the controller keep their own)."""
+        return Counters({**self.planning.counters.values, **self.safety_core.counters.values})
 
     def step(self, scan: LaserScanData, odom: RobotState) -> VelocityCommand:
         """One control step at the scan's stamp: returns the command for ``/cmd_vel``."""
-        t = self.step_index
+        scan, odom = wire_scan(scan), wire_state(odom)
         now = scan.stamp_s
-        clock = time.perf_counter
+        tracks = self.tracking.step(scan, odom)
+        self.timings_s["detect_track"].append(self.tracking.timings_s["detect_track"][-1])
 
-        c0 = clock()
-        detections, covariances = detect_agents_with_covariance(scan, odom, self.params.detector)
-        self.tracker.update(
-            detections, scan.stamp_s, odom.position, scan.range_max_m, covariances
-        )
-        tracks = self.tracker.tracks()
-        self.timings_s["detect_track"].append(clock() - c0)
+        safe = None
+        if self.planning.due(now):
+            c0 = time.perf_counter()
+            safe = robust_safe_distances(tracks, self.params.uncertainty, now)
+            self.timings_s["uncertainty"].append(time.perf_counter() - c0)
+        result = self.planning.step(now, odom, tracks, safe)
+        if result is not None:
+            self.timings_s["dagap"].append(result.timing_s["dagap"])
+            self.timings_s["cfs"].append(result.timing_s["cfs"])
+            self.timings_s["plan_total"].append(
+                self.timings_s["uncertainty"][-1] + self.planning.timings_s["plan"][-1]
+            )
+            self.safety_core.offer(wire_plan(result.plan))
 
-        self._deliver(t)
-        if self.schedule.start_due(t):
-            self._start_plan(t, now, odom, tracks)
-        self._deliver(t)
-
-        c0 = clock()
-        agents = tracks if self.params.uses_ssa else self._no_tracks
-        cmd, info = self.safety.step(odom, self.active_plan, agents, now, self.dt_s)
-        self.timings_s["ssa"].append(clock() - c0)
-        if info.infeasible:
-            self.counters.incr("ssa_infeasible")
-        if info.modified:
-            self.counters.incr("ssa_modified")
+        cmd = self.safety_core.step(now, odom, tracks)
+        self.timings_s["ssa"].append(self.safety_core.timings_s["ssa"][-1])
         self.step_index += 1
         return cmd
-
-    def _deliver(self, t: int) -> None:
-        if self.pending is not None and self.schedule.delivery_due(t):
-            self.active_plan = self.pending.plan
-            self.last_result = self.pending
-            self.pending = None
-
-    def _start_plan(self, t: int, now: float, odom: RobotState, tracks: np.ndarray) -> None:
-        p = self.params
-        c0 = time.perf_counter()
-        safe = robust_safe_distances(tracks, p.uncertainty, now)
-        c1 = time.perf_counter()
-        start_s = now + p.schedule.latency_steps * self.dt_s
-        start_xy = predicted_start(odom.position, self.active_plan, now, start_s)
-        result = self.planner.plan(start_xy, start_s, tracks, now, safe, self.goal_xy_m)
-        c2 = time.perf_counter()
-        self.timings_s["uncertainty"].append(c1 - c0)
-        self.timings_s["dagap"].append(result.timing_s["dagap"])
-        self.timings_s["cfs"].append(result.timing_s["cfs"])
-        self.timings_s["plan_total"].append(c2 - c0)
-        self.counters.incr("plans")
-        for flag in ("straight_line", "no_open_gap", "cfs_failed"):
-            if getattr(result, flag):
-                self.counters.incr(flag)
-        self.pending = result
-        self.schedule.started(t, safe.replan_step)

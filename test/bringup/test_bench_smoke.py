@@ -8,7 +8,18 @@ import pytest
 
 from hdagap_bringup.cli import main
 
-ARGS = ["bench", "--scenario", "paper-20", "--agents", "12", "--episodes", "3", "--seed", "7", "--no-progress"]
+ARGS = [
+    "bench",
+    "--scenario",
+    "paper-20",
+    "--agents",
+    "12",
+    "--episodes",
+    "3",
+    "--seed",
+    "7",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +57,18 @@ def test_same_seed_same_outcomes_whatever_the_workers(reports):
 
 def test_mode_all_reports_every_ablation(tmp_path):
     path = tmp_path / "all.json"
-    args = ["bench", "--scenario", "paper-20", "--agents", "5", "--episodes", "1", "--seed", "1", "--no-progress"]
+    args = [
+        "bench",
+        "--scenario",
+        "paper-20",
+        "--agents",
+        "5",
+        "--episodes",
+        "1",
+        "--seed",
+        "1",
+        "--no-progress",
+    ]
     assert main([*args, "--mode", "all", "--json", str(path)]) == 0
     doc = json.loads(path.read_text())
     assert set(doc["modes"]) == {"sgap", "dagap", "dagap_cfs", "full"}
