@@ -1,0 +1,550 @@
+"""The node graph as data: its nodes, their ROS parameters, and the parameter files (pure).
+
+Every node's parameters are flat ROS parameter names (``detector.agent_radius_m``,
+``planner.gap.min_width_m``, ``scenario.n_agents``, ...) that mirror the dataclasses of the pure
+cores one to one, so a standard ROS 2 parameter file (``node: ros__parameters: ...``, nested keys
+for the dots) configures them and the orchestrator resolves, validates and records exactly what
+each node runs. The defaults are those of the in-process stack on a scenario
+(:meth:`~hdagap_bringup.stack.StackParams.for_scenario`); the nodes declare them with these
+defaults, so a node started on its own gets the paper's configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hdagap_bringup.stack import StackParams
+from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
+from hdagap_msgs_py.topics import (
+    CMD_VEL,
+    GOAL_POSE,
+    ODOM,
+    PLAN,
+    SAFE_DISTANCES,
+    SCAN,
+    TOPICS,
+    TRACKS,
+)
+from hdagap_planner.planner import PlannerParams
+from hdagap_planner.schedule import ScheduleParams
+from hdagap_safety.reference import ReferenceParams
+from hdagap_safety.ssa import SSAParams
+from hdagap_sim.scenarios import Scenario, get_scenario
+from hdagap_tracking.detection import DetectorParams
+from hdagap_tracking.tracker import TrackerParams
+from hdagap_tracking.uncertainty import UncertaintyParams
+
+DEFAULT_SCENARIO = "paper-20"
+
+PLANNER_DONE_TOPIC = "/hdagap/lockstep/planner_done"
+"""Lockstep only (``rosgraph_msgs/Clock``): the planner has handled the tracks of this time, and
+published the plan it started from them, if any. Not part of the recorded contract."""
+
+STAMPED_CMD_TOPIC = "/hdagap/cmd_vel_stamped"
+"""Simulation only (``geometry_msgs/TwistStamped``): each ``/cmd_vel`` again, stamped with the
+time of the tracks it answers (``Twist`` has no stamp), so that the simulator knows which step a
+command belongs to: the lockstep answer, and the scan-to-command latency. Not recorded.
+
+Lockstep protocol: the simulator publishes step ``T`` and waits for both answers stamped ``T``;
+without them after ``lockstep_retry_s`` it publishes the same step again (a message lost while
+discovery completes under load). The nodes recognise a step they have already handled by its
+stamp and send their answer again instead of handling it twice."""
+
+Value = bool | int | float | str | list[float] | list[int] | list[str] | None
+FlatParams = dict[str, Value]
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process of the graph.
+
+    Attributes:
+        name: the ROS node name (and the key of its section in a parameter file).
+        module: what ``python -m`` runs.
+        summary: what it does, for ``--help`` and error messages.
+    """
+
+    name: str
+    module: str
+    summary: str
+
+
+NODES: dict[str, NodeSpec] = {
+    spec.name: spec
+    for spec in (
+        NodeSpec(
+            "sim", "hdagap_sim.node", "crowd world: /scan /odom /clock /goal_pose ground truth"
+        ),
+        NodeSpec("tracking", "hdagap_tracking.node", "/scan + /odom -> /hdagap/tracks"),
+        NodeSpec(
+            "uncertainty",
+            "hdagap_tracking.uncertainty_node",
+            "/hdagap/tracks -> /hdagap/safe_distances",
+        ),
+        NodeSpec("planner", "hdagap_planner.node", "DAGap + CFS -> /hdagap/plan"),
+        NodeSpec("safety", "hdagap_safety.node", "plan tracking + SSA -> /cmd_vel"),
+        NodeSpec("recorder", "hdagap_bringup.recorder", "every topic -> MCAP"),
+    )
+}
+
+STACK_NODES = ("tracking", "uncertainty", "planner", "safety")
+"""The navigation stack proper: what runs on a robot or against a replay."""
+
+SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
+    "sim": (CMD_VEL,),
+    "tracking": (SCAN, ODOM),
+    "uncertainty": (TRACKS,),
+    "planner": (TRACKS, SAFE_DISTANCES, ODOM, GOAL_POSE),
+    "safety": (PLAN, TRACKS, ODOM, GOAL_POSE),
+    "recorder": tuple(t.name for t in TOPICS),
+}
+"""The contract topics each node subscribes to: a node whose subscriptions all show up in the
+graph has finished starting (they are created in its constructor)."""
+
+
+class ParameterError(ValueError):
+    """A parameter is unknown, of the wrong type, or out of range.
+
+    Attributes:
+        node: the node it belongs to.
+        name: the parameter (or the group, ``ssa.*``) at fault.
+    """
+
+    def __init__(self, node: str, name: str, problem: str) -> None:
+        super().__init__(f"parameter {name!r} of node {node!r}: {problem}")
+        self.node = node
+        self.name = name
+
+
+# --- dataclasses <-> flat parameters ----------------------------------------------------------
+
+
+def flatten(obj: Any, prefix: str = "") -> FlatParams:
+    """A (nested) dataclass instance as flat dotted parameter names; tuples become lists."""
+    flat: FlatParams = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        name = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            flat.update(flatten(value, f"{name}."))
+        elif isinstance(value, tuple):
+            flat[name] = list(value)
+        else:
+            flat[name] = value
+    return flat
+
+
+def rebuild(default: Any, flat: Mapping[str, Value], node: str, prefix: str = "") -> Any:
+    """The dataclass ``default`` with the values of ``flat`` (its keys under ``prefix``).
+
+    Raises:
+        ParameterError: the dataclass rejects the values (its ``__post_init__`` checks).
+    """
+    changes: dict[str, Any] = {}
+    for f in dataclasses.fields(default):
+        current = getattr(default, f.name)
+        name = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(current):
+            changes[f.name] = rebuild(current, flat, node, f"{name}.")
+        elif name in flat:
+            value = flat[name]
+            changes[f.name] = tuple(value) if isinstance(value, list) else value
+    try:
+        return dataclasses.replace(default, **changes)
+    except (ValueError, TypeError) as err:
+        raise ParameterError(node, f"{prefix}*" if prefix else "*", str(err)) from None
+
+
+def coerce(node: str, name: str, value: Any, default: Value) -> Value:
+    """``value`` as the type of ``default`` (an int serves for a float, a list for a tuple).
+
+    Raises:
+        ParameterError: the types do not fit.
+    """
+
+    def bad() -> ParameterError:
+        kind = type(default).__name__ if default is not None else "a list of numbers"
+        return ParameterError(node, name, f"expected {kind}, got {value!r}")
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise bad()
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad()
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise bad()
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise bad()
+        return value
+    if isinstance(default, list) or default is None:
+        if value is None and default is None:
+            return None
+        if not isinstance(value, list | tuple) or not value:
+            raise bad()
+        items = list(value)
+        if default and isinstance(default[0], str):
+            if not all(isinstance(v, str) for v in items):
+                raise bad()
+            return items
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in items):
+            raise bad()
+        return [float(v) for v in items]
+    raise bad()
+
+
+def number(flat: Mapping[str, Value], name: str, node: str = "") -> float:
+    """A numeric parameter as a float.
+
+    Raises:
+        ParameterError: it is not a number.
+    """
+    value = flat[name]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterError(node, name, f"expected a number, got {value!r}")
+    return float(value)
+
+
+def integer(flat: Mapping[str, Value], name: str, node: str = "") -> int:
+    """An integer parameter.
+
+    Raises:
+        ParameterError: it is not an integer.
+    """
+    value = flat[name]
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ParameterError(node, name, f"expected an integer, got {value!r}")
+    return value
+
+
+# --- the nodes' parameters ---------------------------------------------------------------------
+
+SIM_RUNTIME: FlatParams = {
+    "seed": 0,
+    "lockstep": False,
+    "real_time_factor": 1.0,
+    "result_file": "",
+    "wait_for_nodes": "",
+    "wait_for_planner": True,
+    "startup_timeout_s": 120.0,
+    "settle_s": 0.5,
+    "lockstep_retry_s": 1.0,
+    "lockstep_timeout_s": 30.0,
+    "cmd_timeout_s": 0.5,
+    "publish_ground_truth": True,
+}
+"""Simulator runtime: ``wait_for_nodes`` is a comma-separated list of node names that must be
+up before the first step; ``real_time_factor`` paces the steps unless ``lockstep``."""
+
+GOAL_PARAMS: FlatParams = {"goal_source": "topic", "goal_x_m": 0.0, "goal_y_m": 0.0}
+"""``goal_source``: ``topic`` (``/goal_pose``, latched) or ``parameter`` (``goal_x_m``,
+``goal_y_m`` in ``odom``; a later ``/goal_pose`` still replaces it)."""
+
+TRACKING_RUNTIME: FlatParams = {"publish_markers": True, "odom_wait_s": 0.05, "stats_file": ""}
+UNCERTAINTY_RUNTIME: FlatParams = {"stats_file": ""}
+PLANNER_RUNTIME: FlatParams = {
+    "lockstep": False,
+    "publish_markers": True,
+    "odom_wait_s": 0.05,
+    "stats_file": "",
+    **GOAL_PARAMS,
+}
+SAFETY_RUNTIME: FlatParams = {
+    "publish_stamped_cmd": False,
+    "use_ssa": True,
+    "control_period_s": 0.1,
+    "input_timeout_s": 0.5,
+    "odom_wait_s": 0.05,
+    "stats_file": "",
+    **GOAL_PARAMS,
+}
+"""``control_period_s`` is the step SSA assumes between two commands; ``input_timeout_s`` of
+silence on ``/hdagap/tracks`` (node clock) makes the node send a zero ``/cmd_vel``."""
+
+_ROBOT_FIELDS = ("robot_model", "v_max_mps", "accel_max_mps2", "yaw_rate_max_radps")
+
+
+def node_parameters(scenario: Scenario, stack: StackParams, node: str) -> FlatParams:
+    """The full parameter set of one node for a scenario and stack configuration.
+
+    Raises:
+        KeyError: ``node`` is not a node of the graph with parameters.
+    """
+    if node == "sim":
+        return {**flatten(scenario, "scenario."), **SIM_RUNTIME}
+    if node == "tracking":
+        return {
+            **flatten(stack.detector, "detector."),
+            **flatten(stack.tracker, "tracker."),
+            **TRACKING_RUNTIME,
+        }
+    if node == "uncertainty":
+        return {**flatten(stack.uncertainty, "uncertainty."), **UNCERTAINTY_RUNTIME}
+    if node == "planner":
+        return {
+            **flatten(stack.planner, "planner."),
+            **flatten(stack.schedule, "schedule."),
+            **PLANNER_RUNTIME,
+        }
+    if node == "safety":
+        return {
+            **{f"robot.{k}": getattr(scenario, k) for k in _ROBOT_FIELDS},
+            **flatten(stack.reference, "reference."),
+            **flatten(stack.ssa, "ssa."),
+            "goal_tolerance_m": stack.goal_tolerance_m,
+            **SAFETY_RUNTIME,
+            "use_ssa": stack.uses_ssa,
+            "control_period_s": scenario.dt_s,
+        }
+    if node == "recorder":
+        return {}
+    raise KeyError(f"unknown node {node!r}; nodes: {', '.join(NODES)}")
+
+
+def default_parameters(node: str) -> FlatParams:
+    """A node's defaults: the stack on the default scenario (what a node alone starts with)."""
+    scenario = get_scenario(DEFAULT_SCENARIO)
+    return node_parameters(scenario, StackParams.for_scenario(scenario), node)
+
+
+def scenario_of(flat: Mapping[str, Value], node: str = "sim") -> Scenario:
+    """The simulator's scenario from its ``scenario.*`` parameters."""
+    return rebuild(get_scenario(DEFAULT_SCENARIO), flat, node, "scenario.")
+
+
+def tracking_params(flat: Mapping[str, Value]) -> tuple[DetectorParams, TrackerParams]:
+    d = StackParams.for_scenario(get_scenario(DEFAULT_SCENARIO))
+    return (
+        rebuild(d.detector, flat, "tracking", "detector."),
+        rebuild(d.tracker, flat, "tracking", "tracker."),
+    )
+
+
+def uncertainty_params(flat: Mapping[str, Value]) -> UncertaintyParams:
+    d = StackParams.for_scenario(get_scenario(DEFAULT_SCENARIO))
+    return rebuild(d.uncertainty, flat, "uncertainty", "uncertainty.")
+
+
+def planner_params(flat: Mapping[str, Value]) -> tuple[PlannerParams, ScheduleParams]:
+    d = StackParams.for_scenario(get_scenario(DEFAULT_SCENARIO))
+    return (
+        rebuild(d.planner, flat, "planner", "planner."),
+        rebuild(d.schedule, flat, "planner", "schedule."),
+    )
+
+
+def safety_params(
+    flat: Mapping[str, Value],
+) -> tuple[RobotModel, ReferenceParams, SSAParams]:
+    """The robot model and the safety layer's gains from the safety node's parameters."""
+    d = StackParams.for_scenario(get_scenario(DEFAULT_SCENARIO))
+    try:
+        limits = RobotLimits(
+            number(flat, "robot.v_max_mps", "safety"),
+            number(flat, "robot.accel_max_mps2", "safety"),
+            number(flat, "robot.yaw_rate_max_radps", "safety"),
+        )
+        model = make_robot_model(str(flat["robot.robot_model"]), limits)
+    except (ValueError, KeyError) as err:
+        raise ParameterError("safety", "robot.*", str(err)) from None
+    return (
+        model,
+        rebuild(d.reference, flat, "safety", "reference."),
+        rebuild(d.ssa, flat, "safety", "ssa."),
+    )
+
+
+def goal_of(flat: Mapping[str, Value], node: str) -> tuple[float, float] | None:
+    """The goal a node starts with: from its parameters, or ``None`` to wait for ``/goal_pose``."""
+    source = flat.get("goal_source", "topic")
+    if source == "topic":
+        return None
+    if source != "parameter":
+        raise ParameterError(node, "goal_source", f"must be 'topic' or 'parameter', got {source!r}")
+    x, y = number(flat, "goal_x_m", node), number(flat, "goal_y_m", node)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ParameterError(node, "goal_x_m", f"the goal must be finite, got ({x}, {y})")
+    return (x, y)
+
+
+def check_node(node: str, flat: Mapping[str, Value]) -> None:
+    """Build everything a node would build from its parameters.
+
+    Raises:
+        ParameterError: naming the first parameter (or group) that does not work.
+    """
+    for name, value in flat.items():
+        if isinstance(value, float) and not math.isfinite(value) and name != "real_time_factor":
+            raise ParameterError(node, name, f"must be finite, got {value}")
+    if node == "sim":
+        scenario_of(flat)
+        if number(flat, "real_time_factor", node) <= 0:
+            raise ParameterError(node, "real_time_factor", "must be > 0")
+    elif node == "tracking":
+        tracking_params(flat)
+    elif node == "uncertainty":
+        uncertainty_params(flat)
+    elif node == "planner":
+        planner_params(flat)
+        goal_of(flat, node)
+    elif node == "safety":
+        safety_params(flat)
+        goal_of(flat, node)
+        if number(flat, "control_period_s", node) <= 0:
+            raise ParameterError(node, "control_period_s", "must be > 0")
+
+
+def check_graph(params: Mapping[str, Mapping[str, Value]], lockstep: bool) -> None:
+    """Checks across nodes: what one node assumes of another.
+
+    Raises:
+        ParameterError: two nodes disagree, or lockstep cannot be deterministic.
+    """
+    planner = params.get("planner")
+    uncertainty = params.get("uncertainty")
+    safety = params.get("safety")
+    if planner and uncertainty and planner["planner.dt_s"] != uncertainty["uncertainty.dt_s"]:
+        raise ParameterError(
+            "uncertainty", "uncertainty.dt_s", "must equal the planner's planner.dt_s"
+        )
+    if planner and safety and planner["planner.dt_s"] != safety["control_period_s"]:
+        raise ParameterError("safety", "control_period_s", "must equal the planner's planner.dt_s")
+    if lockstep and planner and integer(planner, "schedule.latency_steps", "planner") < 1:
+        raise ParameterError(
+            "planner",
+            "schedule.latency_steps",
+            "must be >= 1 in lockstep (the plan of a step must cross to the safety node)",
+        )
+
+
+# --- parameter files ---------------------------------------------------------------------------
+
+
+def _nest(flat: Mapping[str, Value]) -> dict[str, Any]:
+    nested: dict[str, Any] = {}
+    for name, value in flat.items():
+        if value is None:
+            continue  # "not set": the node keeps its default (None)
+        *groups, leaf = name.split(".")
+        level = nested
+        for g in groups:
+            level = level.setdefault(g, {})
+        level[leaf] = value
+    return nested
+
+
+def _unnest(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(_unnest(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+class _Dumper(yaml.SafeDumper):
+    """Block mappings, flow lists: ``field_x_m: [-0.95, 0.95]``."""
+
+
+_Dumper.add_representer(
+    list,
+    lambda dumper, data: dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True),
+)
+
+
+def dump_parameters(params: Mapping[str, Mapping[str, Value]]) -> str:
+    """A ROS 2 parameter file (YAML) with one section per node (nodes without any left out)."""
+    document = {
+        node: {"ros__parameters": _nest(flat)} for node, flat in params.items() if _nest(flat)
+    }
+    return yaml.dump(document, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
+
+
+PARAMS_DIR = Path(__file__).with_name("params")
+"""The default parameter files shipped with the package, one per node (``params/<node>.yaml``)."""
+
+
+def default_parameter_file(node: str) -> str:
+    """The text of ``params/<node>.yaml``: the node's defaults as a ROS 2 parameter file."""
+    header = (
+        f"# Defaults of the {node!r} node ({NODES[node].summary}), the paper-20 configuration.\n"
+        "# Copy, edit and pass with `python -m hdagap_bringup --params FILE` (or to the node with\n"
+        "# `--ros-args --params-file FILE`).\n"
+        "# Generated by hdagap_bringup.graph.default_parameter_file.\n"
+    )
+    return header + dump_parameters({node: default_parameters(node)})
+
+
+def load_parameters(path: Path) -> dict[str, dict[str, Any]]:
+    """Read a ROS 2 parameter file into ``{node: {flat name: value}}``.
+
+    A ``/**`` section applies to every node; ``/name`` and ``name`` are the same node.
+
+    Raises:
+        ParameterError: the file cannot be read or is not a ROS 2 parameter file.
+    """
+    try:
+        document = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ParameterError("bringup", "--params", f"cannot read {path}: {err}") from None
+    if not isinstance(document, dict):
+        raise ParameterError(
+            "bringup", "--params", f"{path} does not map node names to 'ros__parameters'"
+        )
+    out: dict[str, dict[str, Any]] = {}
+    for key, section in document.items():
+        if not isinstance(section, dict) or "ros__parameters" not in section:
+            raise ParameterError(
+                "bringup", "--params", f"{path}: section {key!r} has no 'ros__parameters'"
+            )
+        node = "*" if key == "/**" else str(key).lstrip("/")
+        out.setdefault(node, {}).update(_unnest(section["ros__parameters"] or {}))
+    return out
+
+
+ROS_BUILTIN_PARAMETERS = ("use_sim_time",)
+
+
+def merge_parameters(
+    base: Mapping[str, Mapping[str, Value]],
+    overrides: Iterable[Mapping[str, Mapping[str, Any]]],
+) -> dict[str, FlatParams]:
+    """Apply parameter-file overrides onto resolved parameters, checking names and types.
+
+    Raises:
+        ParameterError: an override names an unknown node or parameter or has the wrong type.
+    """
+    merged = {node: dict(flat) for node, flat in base.items()}
+    for document in overrides:
+        for node, values in document.items():
+            targets = list(merged) if node == "*" else [node]
+            if node != "*" and node not in NODES:
+                raise ParameterError(node, "*", f"no such node (nodes: {', '.join(NODES)})")
+            for target in targets:
+                if target not in merged:
+                    continue  # a node this run does not start
+                for name, value in values.items():
+                    if name in ROS_BUILTIN_PARAMETERS:
+                        merged[target][name] = value
+                        continue
+                    defaults = merged[target]
+                    if name not in defaults:
+                        if node == "*":
+                            continue
+                        raise ParameterError(target, name, "no such parameter")
+                    merged[target][name] = coerce(target, name, value, defaults[name])
+    return merged

@@ -1,0 +1,208 @@
+"""What every node process of the graph shares: parameters, the spin loop, signals, statistics.
+
+A node subclasses :class:`GraphNode`: it declares its parameters from
+:func:`hdagap_bringup.graph.default_parameters`, stores what its callbacks receive, and does its
+work in :meth:`GraphNode.poll`, which :func:`run_node` calls after every batch of callbacks. The
+loop is a plain ``spin_once`` loop on an ``EventsExecutor`` under our own SIGINT / SIGTERM flag
+(rclpy's default signal path races under load): a signal, or a node that sets ``exit_code``,
+ends it; then the node's :meth:`GraphNode.shutdown` runs (e.g. a zero ``/cmd_vel``), its
+statistics are written, and the process exits with the node's code.
+
+Exit codes: 0 done, 2 bad configuration (naming the parameter), 3 failure at run time.
+"""
+
+from __future__ import annotations
+
+import array
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import FrameType
+from typing import Any, TypeVar
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+
+from hdagap_bringup.graph import FlatParams, ParameterError, Value, check_node, integer, number
+from hdagap_bringup.ros_types import qos_profile
+from hdagap_msgs_py.topics import TOPICS_BY_NAME, QosSpec
+
+EXIT_OK = 0
+EXIT_BAD_CONFIG = 2
+EXIT_FAILURE = 3
+
+POLL_PERIOD_S = 0.05
+"""Longest wait of one loop turn: bounds the reaction to a signal and to time-outs."""
+
+MsgT = TypeVar("MsgT")
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM; the spin loop checks it."""
+
+    def __init__(self) -> None:
+        self.is_set = False
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        self.is_set = True
+
+    def install(self) -> None:
+        signal.signal(signal.SIGINT, self)
+        signal.signal(signal.SIGTERM, self)
+
+
+def _descriptor(default: Value) -> ParameterDescriptor:
+    if default is None:
+        return ParameterDescriptor(dynamic_typing=True)
+    if isinstance(default, list):
+        kind = (
+            ParameterType.PARAMETER_STRING_ARRAY
+            if default and isinstance(default[0], str)
+            else ParameterType.PARAMETER_DOUBLE_ARRAY
+        )
+        return ParameterDescriptor(type=kind)
+    return ParameterDescriptor()
+
+
+def _plain(value: Any) -> Value:
+    if isinstance(value, array.array | tuple):
+        return list(value)
+    return value  # type: ignore[no-any-return]
+
+
+def qos_for(topic: str, spec: QosSpec | None = None) -> QoSProfile:
+    """The contract's QoS for a topic (or an explicit spec for a topic outside it)."""
+    return qos_profile(spec if spec is not None else TOPICS_BY_NAME[topic].qos)
+
+
+class GraphNode(Node):
+    """A node of the graph: declared parameters, counted callbacks, a poll step, statistics.
+
+    Attributes:
+        params: the node's parameter values, by flat name (after ``--params-file``).
+        exit_code: set to end the spin loop with this process exit code.
+    """
+
+    def __init__(self, name: str, defaults: FlatParams) -> None:
+        """Create the node and declare its parameters.
+
+        Raises:
+            ParameterError: a parameter has the wrong type or fails the node's checks.
+        """
+        super().__init__(name)
+        self.params: FlatParams = {}
+        for pname, default in defaults.items():
+            try:
+                param = self.declare_parameter(pname, default, _descriptor(default))
+            except ParameterException as err:
+                raise ParameterError(name, pname, str(err)) from None
+            self.params[pname] = _plain(param.value)
+        check_node(name, self.params)
+        self.exit_code: int | None = None
+        self.callbacks_run = 0
+
+    def subscribe(
+        self,
+        msg_type: type[MsgT],
+        topic: str,
+        callback: Callable[[MsgT], None],
+        spec: QosSpec | None = None,
+    ) -> Subscription:
+        """Subscribe with the contract's QoS (or ``spec`` for a topic outside the contract);
+        the callback is counted for :func:`run_node`."""
+
+        def counted(msg: MsgT) -> None:
+            self.callbacks_run += 1
+            callback(msg)
+
+        return self.create_subscription(msg_type, topic, counted, qos_for(topic, spec))
+
+    def publisher(self, msg_type: type[Any], topic: str, spec: QosSpec | None = None) -> Publisher:
+        """A publisher with the contract's QoS."""
+        return self.create_publisher(msg_type, topic, qos_for(topic, spec))
+
+    def number(self, name: str) -> float:
+        """A numeric parameter of this node."""
+        return number(self.params, name, self.get_name())
+
+    def integer(self, name: str) -> int:
+        """An integer parameter of this node."""
+        return integer(self.params, name, self.get_name())
+
+    def poll(self) -> None:
+        """The node's work on what the callbacks stored (called after each batch of them)."""
+
+    def poll_timeout_s(self) -> float:
+        """How long the loop may wait for a message before calling :meth:`poll` anyway."""
+        return POLL_PERIOD_S
+
+    def shutdown(self) -> None:
+        """Last words before the node is destroyed (e.g. a zero ``/cmd_vel``)."""
+
+    def statistics(self) -> dict[str, Any]:
+        """Compute times and counters, written to the ``stats_file`` parameter's path."""
+        return {}
+
+    def write_statistics(self) -> None:
+        path = self.params.get("stats_file")
+        if isinstance(path, str) and path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps({"node": self.get_name(), **self.statistics()}))
+
+
+def run_node(factory: Callable[[], GraphNode], argv: list[str] | None = None) -> int:
+    """Initialise rclpy, create the node and spin it until a signal or its ``exit_code``.
+
+    Args:
+        factory: creates the node (after ``rclpy.init``).
+        argv: the process arguments (default ``sys.argv``), ``--ros-args`` included.
+
+    Returns:
+        The process exit code.
+    """
+    stop = StopFlag()
+    stop.install()
+    rclpy.init(
+        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
+    )
+    node: GraphNode | None = None
+    executor = EventsExecutor()
+    try:
+        try:
+            node = factory()
+        except ParameterError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return EXIT_BAD_CONFIG
+        executor.add_node(node)
+        while not stop.is_set and node.exit_code is None:
+            executor.spin_once(timeout_sec=node.poll_timeout_s())
+            # Drain whatever else is ready, so that poll() sees everything that has arrived
+            # (a plan published long before the tracks of its step, say).
+            while True:
+                before = node.callbacks_run
+                executor.spin_once(timeout_sec=0.0)
+                if node.callbacks_run == before:
+                    break
+            node.poll()
+        return EXIT_OK if node.exit_code is None else node.exit_code
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.write_statistics()
+            # Let reliable last messages (a zero /cmd_vel) leave before the participant goes.
+            deadline = time.monotonic() + 0.2
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.02)
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()

@@ -1,0 +1,283 @@
+"""Simulator node: the crowd world as a robot's sensors, driven by ``/cmd_vel``.
+
+Each step publishes ``/clock``, ``/odom``, ``/scan`` (sensor QoS) and ``/hdagap/ground_truth`` at
+the step's time; ``/goal_pose`` is latched once. The world then advances one ``dt`` with the
+command it has:
+
+* real time (``real_time_factor`` f): a step every ``dt / f`` wall seconds with the latest
+  ``/cmd_vel`` (a zero one if none came within ``cmd_timeout_s`` of sim time);
+* ``lockstep``: once the control step answered: the safety node's command stamped with the
+  step (:data:`~hdagap_bringup.graph.STAMPED_CMD_TOPIC`) and (``wait_for_planner``) the
+  planner's report of the step, so the episode is exactly the in-process one whatever the
+  machine load. A step not answered within ``lockstep_retry_s`` is published again (the nodes
+  answer a repeated step without handling it twice).
+
+Before the first step the node waits for the ``wait_for_nodes`` to be up (their subscriptions
+visible), then ``settle_s`` for discovery among them. At the end of the episode it writes
+``result_file`` (outcome, trajectory, latencies) and exits 0; a node that does not answer within
+``lockstep_timeout_s`` ends the run with exit code 3. The latency of a step is the wall time from
+its scan's publication to the arrival of the command computed from it (matched by the stamped
+copy of ``/cmd_vel``; a repeated step is not timed).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import LaserScan, PointCloud2
+
+from hdagap_bringup.graph import (
+    PLANNER_DONE_TOPIC,
+    STAMPED_CMD_TOPIC,
+    SUBSCRIPTIONS,
+    default_parameters,
+    scenario_of,
+)
+from hdagap_bringup.node_runtime import EXIT_FAILURE, EXIT_OK, GraphNode, run_node
+from hdagap_msgs_py import codecs
+from hdagap_msgs_py.topics import (
+    CLOCK,
+    CMD_VEL,
+    GOAL_POSE,
+    GROUND_TRUTH,
+    ODOM,
+    RELIABLE_QOS,
+    SCAN,
+)
+from hdagap_msgs_py.types import STOP, VelocityCommand
+from hdagap_msgs_py.wire import ns_from_s
+from hdagap_sim.world import CrowdWorld
+
+LATENCY_BACKLOG = 100
+"""Steps whose command may still come (real time: a late answer is still timed)."""
+
+
+class SimNode(GraphNode):
+    def __init__(self) -> None:
+        super().__init__("sim", default_parameters("sim"))
+        p = self.params
+        self.scenario = scenario_of(p)
+        self.seed = self.integer("seed")
+        self.world = CrowdWorld(self.scenario, self.seed)
+        self.lockstep = bool(p["lockstep"])
+        self.wait_for_planner = self.lockstep and bool(p["wait_for_planner"])
+        self.step_period_s = self.scenario.dt_s / self.number("real_time_factor")
+        self.expected_nodes = [n.strip() for n in str(p["wait_for_nodes"]).split(",") if n.strip()]
+
+        self.clock_pub = self.publisher(Clock, CLOCK)
+        self.odom_pub = self.publisher(Odometry, ODOM)
+        self.scan_pub = self.publisher(LaserScan, SCAN)
+        self.goal_pub = self.publisher(PoseStamped, GOAL_POSE)
+        self.truth_pub = (
+            self.publisher(PointCloud2, GROUND_TRUTH) if p["publish_ground_truth"] else None
+        )
+        self.cmd_sub = self.subscribe(Twist, CMD_VEL, self.on_cmd_vel)
+        self.stamped_cmd_sub = self.subscribe(
+            TwistStamped, STAMPED_CMD_TOPIC, self.on_stamped_cmd, RELIABLE_QOS
+        )
+        self.done_sub = (
+            self.subscribe(Clock, PLANNER_DONE_TOPIC, self.on_planner_done, RELIABLE_QOS)
+            if self.wait_for_planner
+            else None
+        )
+
+        self.cmd: VelocityCommand = STOP
+        self.cmd_received_wall = -float("inf")
+        self.answer: VelocityCommand | None = None
+        self.planner_done_ns = -1
+        self.phase = "starting"
+        self.phase_since = time.monotonic()
+        self.step_ns = 0
+        self.step_msgs: tuple[Any, ...] = ()
+        self.published_wall_monotonic = 0.0
+        self.first_published_wall = 0.0
+        self.scan_published: dict[int, float] = {}
+        self.repeats = 0
+        self.next_step_wall = 0.0
+        self.latency_s: list[float] = []
+        self.robot_xy_m: list[list[float]] = [self.world.robot.position.tolist()]
+        self.yaw_rate_radps = 0.0
+        self.started_wall = 0.0
+        self.goal_pub.publish(codecs.encode_goal(self.scenario.goal_xy_m, 0))
+
+    # --- callbacks ---
+
+    def on_cmd_vel(self, msg: Twist) -> None:
+        self.cmd = codecs.decode_twist(msg)
+        self.cmd_received_wall = time.monotonic()
+
+    def on_stamped_cmd(self, msg: TwistStamped) -> None:
+        stamp_ns = codecs.ns_of(msg.header.stamp)
+        published = self.scan_published.pop(stamp_ns, None)
+        if published is not None:
+            self.latency_s.append(time.perf_counter() - published)
+        if stamp_ns == self.step_ns:
+            self.answer = codecs.decode_twist(msg.twist)
+
+    def on_planner_done(self, msg: Clock) -> None:
+        self.planner_done_ns = max(self.planner_done_ns, codecs.decode_clock(msg))
+
+    # --- stepping ---
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        if self.phase == "starting":
+            missing = self.missing_nodes()
+            if not missing:
+                self.phase, self.phase_since = "settling", now
+            elif now - self.phase_since > self.number("startup_timeout_s"):
+                self.fail(f"nodes not up after startup_timeout_s: {', '.join(missing)}")
+        elif self.phase == "settling":
+            if now - self.phase_since >= self.number("settle_s"):
+                self.phase = "running"
+                self.started_wall = now
+                self.next_step_wall = now + self.step_period_s
+                self.publish_step()
+        elif self.phase == "running":
+            if self.lockstep:
+                self.poll_lockstep(now)
+            elif now >= self.next_step_wall:
+                # A stale command is a lost link: the robot's watchdog stops it.
+                fresh = now - self.cmd_received_wall <= self.number("cmd_timeout_s") * (
+                    self.step_period_s / self.scenario.dt_s
+                )
+                self.next_step_wall = max(self.next_step_wall + self.step_period_s, now)
+                self.advance(self.cmd if fresh else STOP)
+
+    def poll_timeout_s(self) -> float:
+        if self.phase == "running" and not self.lockstep:
+            return min(max(self.next_step_wall - time.monotonic(), 0.0), super().poll_timeout_s())
+        return super().poll_timeout_s()
+
+    def poll_lockstep(self, now: float) -> None:
+        planner_ok = not self.wait_for_planner or self.planner_done_ns >= self.step_ns
+        if self.answer is not None and planner_ok:
+            self.advance(self.answer)
+            return
+        if now - self.first_published_wall > self.number("lockstep_timeout_s"):
+            missing = ([] if self.answer is not None else [f"{STAMPED_CMD_TOPIC} (safety)"]) + (
+                [] if planner_ok else [f"{PLANNER_DONE_TOPIC} (planner)"]
+            )
+            self.fail(
+                f"lockstep: no {' and no '.join(missing)} for step {self.world.step_index} "
+                "within lockstep_timeout_s"
+            )
+        elif now - self.published_wall_monotonic > self.number("lockstep_retry_s"):
+            self.repeats += 1
+            self.get_logger().info(
+                f"step {self.world.step_index} not answered yet: publishing it again"
+            )
+            self.publish_messages(repeat=True)
+
+    def missing_nodes(self) -> list[str]:
+        """Expected nodes whose contract subscriptions are not all visible yet."""
+        present = set(self.get_node_names())
+        missing = []
+        for name in self.expected_nodes:
+            wanted = set(SUBSCRIPTIONS.get(name, ()))
+            if name not in present:
+                missing.append(name)
+                continue
+            try:
+                topics = {t for t, _ in self.get_subscriber_names_and_types_by_node(name, "/")}
+            except Exception:  # the node left the graph between the two queries
+                topics = set()
+            if not wanted <= topics:
+                missing.append(name)
+        if self.lockstep and not self.stamped_cmd_sub.get_publisher_count():
+            missing.append(f"a {STAMPED_CMD_TOPIC} publisher")
+        if self.done_sub is not None and not self.done_sub.get_publisher_count():
+            missing.append(f"a {PLANNER_DONE_TOPIC} publisher")
+        return missing
+
+    def advance(self, cmd: VelocityCommand) -> None:
+        self.yaw_rate_radps = cmd.angular_z_radps
+        outcome = self.world.step(cmd)
+        self.robot_xy_m.append(self.world.robot.position.tolist())
+        if outcome == "running":
+            self.publish_step()
+        else:
+            self.finish()
+
+    def publish_step(self) -> None:
+        """Publish the world as it is now: one control step."""
+        world = self.world
+        self.step_ns = ns_from_s(world.time_s)
+        self.answer = None
+        odom = codecs.encode_odometry(
+            world.odometry(),
+            yaw_rate_radps=self.yaw_rate_radps if self.scenario.robot_model == "unicycle" else 0.0,
+        )
+        # The scan is drawn once per step (its noise comes from the world's sensor stream).
+        scan = codecs.encode_scan(world.scan(), scan_time_s=self.scenario.dt_s)
+        truth = (
+            codecs.encode_ground_truth(world.ground_truth(), self.step_ns)
+            if self.truth_pub is not None
+            else None
+        )
+        self.step_msgs = (codecs.encode_clock(self.step_ns), odom, scan, truth)
+        self.first_published_wall = time.monotonic()
+        self.publish_messages(repeat=False)
+
+    def publish_messages(self, repeat: bool) -> None:
+        clock, odom, scan, truth = self.step_msgs
+        self.clock_pub.publish(clock)
+        self.odom_pub.publish(odom)
+        self.published_wall_monotonic = time.monotonic()
+        if repeat:
+            # Its latency would count the wait: only first answers are timed.
+            self.scan_published.pop(self.step_ns, None)
+        else:
+            if len(self.scan_published) > LATENCY_BACKLOG:
+                del self.scan_published[min(self.scan_published)]
+            self.scan_published[self.step_ns] = time.perf_counter()
+        self.scan_pub.publish(scan)
+        if truth is not None and self.truth_pub is not None:
+            self.truth_pub.publish(truth)
+
+    def fail(self, reason: str) -> None:
+        self.get_logger().error(reason)
+        self.exit_code = EXIT_FAILURE
+
+    def finish(self) -> None:
+        world = self.world
+        wall_s = time.monotonic() - self.started_wall
+        self.get_logger().info(
+            f"{world.outcome} after {world.step_index} steps ({world.time_s:.1f} s sim, "
+            f"{wall_s:.1f} s wall, {world.step_index / max(wall_s, 1e-9):.0f} steps/s)"
+        )
+        path = str(self.params["result_file"])
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps(self.result(wall_s)))
+        self.exit_code = EXIT_OK
+
+    def result(self, wall_s: float) -> dict[str, Any]:
+        world = self.world
+        return {
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "lockstep": self.lockstep,
+            "outcome": world.outcome,
+            "steps": world.step_index,
+            "time_s": world.time_s,
+            "min_clearance_m": world.min_clearance_m,
+            "wall_s": wall_s,
+            "robot_xy_m": self.robot_xy_m,
+            "latency_s": self.latency_s,
+            "repeated_steps": self.repeats,
+        }
+
+
+def main() -> int:
+    return run_node(SimNode)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

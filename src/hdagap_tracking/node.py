@@ -1,0 +1,88 @@
+"""Tracking node: ``/scan`` + ``/odom`` -> ``/hdagap/tracks`` (and track markers).
+
+Each scan is paired with the odometry of its stamp (:class:`~hdagap_bringup.stack.OdometryBuffer`;
+after ``odom_wait_s`` without it, the latest older odometry serves), then
+:class:`~hdagap_bringup.stack.TrackingCore` updates the tracks, published with the scan's stamp.
+When scans come faster than they are processed only the newest is kept; a scan of a stamp
+already handled (the lockstep simulator repeating a step) gets its tracks again, and no update.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import LaserScan, PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from hdagap_bringup.graph import default_parameters, tracking_params
+from hdagap_bringup.node_runtime import GraphNode, run_node
+from hdagap_bringup.stack import OdometryBuffer, TrackingCore
+from hdagap_msgs_py import codecs
+from hdagap_msgs_py.topics import MARKERS, ODOM, SCAN, TRACKS
+from hdagap_msgs_py.types import LaserScanData
+
+
+class TrackingNode(GraphNode):
+    def __init__(self) -> None:
+        super().__init__("tracking", default_parameters("tracking"))
+        self.core = TrackingCore(*tracking_params(self.params))
+        self.odometry = OdometryBuffer()
+        self.odom_wait_s = self.number("odom_wait_s")
+        self.scan: tuple[int, LaserScanData, float] | None = None
+        self.last: tuple[int, PointCloud2] | None = None
+        self.dropped_scans = 0
+        self.tracks_pub = self.publisher(PointCloud2, TRACKS)
+        self.markers_pub = (
+            self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
+        )
+        self.subscribe(LaserScan, SCAN, self.on_scan)
+        self.subscribe(Odometry, ODOM, self.on_odom)
+
+    def on_scan(self, msg: LaserScan) -> None:
+        stamp_ns = codecs.ns_of(msg.header.stamp)
+        if self.last is not None and stamp_ns <= self.last[0]:
+            if stamp_ns == self.last[0]:
+                self.tracks_pub.publish(self.last[1])
+            return
+        if self.scan is not None:
+            self.dropped_scans += 1
+        self.scan = (stamp_ns, codecs.decode_scan(msg), time.monotonic())
+
+    def on_odom(self, msg: Odometry) -> None:
+        self.odometry.add(codecs.decode_odometry(msg))
+
+    def poll(self) -> None:
+        if self.scan is None:
+            return
+        stamp_ns, scan, received = self.scan
+        odom = self.odometry.pair(scan.stamp_s)
+        if odom is None:
+            if time.monotonic() - received < self.odom_wait_s:
+                return
+            odom = self.odometry.at_or_before(scan.stamp_s) or self.odometry.latest
+            if odom is None:
+                self.get_logger().warn("no odometry yet: scan dropped", throttle_duration_sec=5.0)
+                self.scan = None
+                return
+        self.scan = None
+        tracks = self.core.step(scan, odom)
+        msg = codecs.encode_tracks(tracks, stamp_ns)
+        self.tracks_pub.publish(msg)
+        self.last = (stamp_ns, msg)
+        if self.markers_pub is not None:
+            self.markers_pub.publish(codecs.track_markers(tracks, stamp_ns))
+
+    def statistics(self) -> dict[str, Any]:
+        counters = {f"tracker_{k}": v for k, v in self.core.tracker.counters.values.items()}
+        counters["tracking_dropped_scans"] = self.dropped_scans
+        return {"timings_s": self.core.timings_s, "counters": counters}
+
+
+def main() -> int:
+    return run_node(TrackingNode)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
