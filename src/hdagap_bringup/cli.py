@@ -1,16 +1,53 @@
-"""Command line of ``python -m hdagap_bringup``."""
+"""Command line of ``python -m hdagap_bringup``.
+
+* ``run`` (the default): the simulated graph, one episode, recorded; exit 0 on success.
+* ``robot``: the stack on a robot's live topics, until Ctrl-C.
+* ``replay RUN.mcap``: play a recording; ``--live-stack`` runs the stack on its sensor inputs.
+* ``bench``: many episodes, in-process (the paper's tables) or ``--graph`` through the processes.
+* ``episode``: one in-process episode (no ROS at all).
+
+Exit codes: 0 success, 1 the episode ended in a collision or timeout, 2 bad configuration (the
+message names the parameter), 3 a node died or did not answer, 130 interrupted.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+import uuid
+from collections.abc import Sequence
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
-from hdagap_bringup.bench import build_report, markdown_table, run_benchmark, write_json
+import numpy as np
+
+from hdagap_bringup.bench import (
+    aggregate,
+    build_report,
+    markdown_table,
+    run_benchmark,
+    write_json,
+)
+from hdagap_bringup.graph import (
+    STACK_NODES,
+    FlatParams,
+    ParameterError,
+    check_graph,
+    check_node,
+    load_parameters,
+    merge_parameters,
+    node_parameters,
+)
+from hdagap_bringup.stack import StackParams
 from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import SCENARIOS, Scenario, get_scenario
 
 EXIT_BAD_CONFIG = 2
+EXIT_NODE_FAILED = 3
+DEFAULT_RATE = 10.0
+LOCKSTEP_ODOM_WAIT_S = 60.0
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -23,6 +60,26 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor-range", type=float, help="lidar range, m")
     p.add_argument("--beams", type=int, help="lidar beam count")
     p.add_argument("--robot-model", choices=("unicycle", "holonomic"), help="robot dynamics")
+
+
+def _add_graph_args(p: argparse.ArgumentParser, *, record_default: str) -> None:
+    p.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="ROS 2 parameter file (node: ros__parameters: ...) over the defaults; repeatable",
+    )
+    p.add_argument("--record", type=Path, metavar="PATH", help=f"MCAP to write ({record_default})")
+    p.add_argument("--no-record", action="store_true", help="record nothing")
+    p.add_argument(
+        "--domain-id",
+        type=int,
+        help="ROS_DOMAIN_ID (default: the environment's, else a free one; robot mode: 0)",
+    )
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go")
+    p.add_argument("--no-status", action="store_true", help="no live status line")
 
 
 def _scenario_from(args: argparse.Namespace) -> Scenario:
@@ -41,46 +98,491 @@ def _scenario_from(args: argparse.Namespace) -> Scenario:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m hdagap_bringup",
-        description="H-DAGap crowd navigation: run an episode, or benchmark many.",
+        description=(
+            "H-DAGap crowd navigation as a ROS 2 node graph. Without a command: `run`, one "
+            "simulated episode of paper-20 through the graph, recorded to runs/<UTC time>/."
+        ),
     )
     sub = parser.add_subparsers(dest="command")
 
-    run = sub.add_parser("run", help="run one episode (the default)")
+    run = sub.add_parser("run", help="one episode through the simulated graph (the default)")
     _add_scenario_args(run)
-    run.add_argument("--mode", default="full", choices=MODES)
+    run.add_argument("--mode", default="full", choices=MODES, help="ablation (SSA only in full)")
+    run.add_argument(
+        "--rate",
+        type=float,
+        default=DEFAULT_RATE,
+        help=(
+            f"real-time factor of the simulation (default {DEFAULT_RATE:g}: paper-20's ~110-170 s "
+            "of simulated time take ~11-17 s)"
+        ),
+    )
+    run.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="deterministic: each step waits for its /cmd_vel and planner (ignores --rate)",
+    )
+    run.add_argument(
+        "--nodes",
+        help=f"start only these ({','.join(('sim', *STACK_NODES, 'recorder'))}); the others "
+        "may run elsewhere on the same ROS_DOMAIN_ID",
+    )
+    _add_graph_args(run, record_default="default runs/<UTC time>/run.mcap")
 
-    bench = sub.add_parser("bench", help="in-process lockstep benchmark")
+    robot = sub.add_parser("robot", help="the stack on a robot's topics, until Ctrl-C")
+    robot.add_argument("--scan-topic", default="/scan", help="the robot's LaserScan topic")
+    robot.add_argument("--odom-topic", default="/odom", help="the robot's Odometry topic")
+    robot.add_argument("--cmd-vel-topic", default="/cmd_vel", help="the robot's Twist input")
+    robot.add_argument(
+        "--goal", type=float, nargs=2, metavar=("X", "Y"), help="goal in odom, m (else /goal_pose)"
+    )
+    robot.add_argument("--mode", default="full", choices=MODES)
+    robot.add_argument(
+        "--nodes", help=f"start only these of {','.join((*STACK_NODES, 'recorder'))}"
+    )
+    _add_graph_args(robot, record_default="default runs/<UTC time>/run.mcap")
+
+    replay = sub.add_parser("replay", help="play a recording (optionally into the live stack)")
+    replay.add_argument("recording", type=Path, help="an MCAP written by the recorder")
+    replay.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    replay.add_argument(
+        "--live-stack",
+        action="store_true",
+        help="play only /scan /odom /clock /goal_pose and run tracking -> safety on them",
+    )
+    replay.add_argument("--mode", default="full", choices=MODES)
+    _add_graph_args(replay, record_default="--live-stack: default runs/<UTC time>/run.mcap")
+
+    bench = sub.add_parser("bench", help="many episodes: in-process, or --graph through processes")
     _add_scenario_args(bench)
     bench.add_argument("--episodes", type=int, default=100)
-    bench.add_argument("--workers", type=int, default=1)
+    bench.add_argument("--workers", type=int, default=1, help="in-process worker processes")
     bench.add_argument("--mode", default="full", choices=(*MODES, "all"))
     bench.add_argument("--json", type=Path, help="write the JSON report here")
     bench.add_argument("--markdown", type=Path, help="also write the Markdown table here")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bench.add_argument(
+        "--graph",
+        action="store_true",
+        help="run each episode through the node processes and DDS (adds latency_ms)",
+    )
+    bench.add_argument(
+        "--rate",
+        type=float,
+        help="--graph: real-time factor instead of lockstep (the default: outcomes as in-process)",
+    )
+    bench.add_argument("--params", type=Path, action="append", default=[], metavar="FILE")
+
+    episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
+    _add_scenario_args(episode)
+    episode.add_argument("--mode", default="full", choices=MODES)
     return parser
 
 
-def _bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) -> int:
+# --- parameters ----------------------------------------------------------------------------------
+
+
+def resolve_parameters(
+    scenario: Scenario,
+    stack: StackParams,
+    nodes: Sequence[str],
+    *,
+    sim_time: bool,
+    user_files: Sequence[Path] = (),
+    runtime: dict[str, FlatParams] | None = None,
+) -> dict[str, FlatParams]:
+    """Every node's parameters: defaults for the scenario, then the user's files, then what the
+    command line fixes (``runtime``), all checked.
+
+    Raises:
+        ParameterError: naming the parameter (or the parameter file) at fault.
+    """
+    base = {n: node_parameters(scenario, stack, n) for n in nodes}
+    for name in nodes:
+        if name != "sim" and sim_time:
+            base[name]["use_sim_time"] = True
+    merged = merge_parameters(base, [load_parameters(f) for f in user_files])
+    for name, values in (runtime or {}).items():
+        if name in merged:
+            merged[name].update(values)
+    for name, flat in merged.items():
+        check_node(name, flat)
+    sim, planner = merged.get("sim"), merged.get("planner")
+    if sim and planner and sim["scenario.dt_s"] != planner["planner.dt_s"]:
+        raise ParameterError("planner", "planner.dt_s", "must equal the simulator's scenario.dt_s")
+    check_graph(merged, lockstep=bool(merged.get("sim", {}).get("lockstep", False)))
+    return merged
+
+
+def _select_nodes(spec: str | None, available: Sequence[str]) -> tuple[str, ...]:
+    if spec is None:
+        return tuple(available)
+    chosen = tuple(n.strip() for n in spec.split(",") if n.strip())
+    unknown = [n for n in chosen if n not in available]
+    if unknown or not chosen:
+        raise ParameterError(
+            "bringup",
+            "--nodes",
+            f"unknown node(s) {unknown or '(none)'}; known: {', '.join(available)}",
+        )
+    return chosen
+
+
+def _scratch_dir(prefix: str) -> Path:
+    """A fresh folder name in the temporary directory (created by the run, removed after it)."""
+    return Path(tempfile.gettempdir()) / f"{prefix}{uuid.uuid4().hex[:12]}"
+
+
+def _run_dir(args: argparse.Namespace, recording: bool) -> tuple[Path, Path | None, bool]:
+    """``(run folder, MCAP path or None, keep the folder)``."""
+    if args.record is not None and not args.no_record:
+        if args.record.exists():
+            raise ParameterError("bringup", "--record", f"{args.record} exists")
+        return args.record.parent, args.record, True
+    if args.no_record or not recording:
+        return _scratch_dir("hdagap-run-"), None, False
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    folder = args.runs_dir / stamp
+    suffix = 1
+    while folder.exists():
+        suffix += 1
+        folder = args.runs_dir / f"{stamp}-{suffix}"
+    return folder, folder / "run.mcap", True
+
+
+def _runtime_files(plan_dir: Path) -> dict[str, FlatParams]:
+    """Where the stack nodes write their statistics."""
+    return {n: {"stats_file": str(plan_dir / "stats" / f"{n}.json")} for n in STACK_NODES}
+
+
+def _sim_runtime(
+    run_dir: Path,
+    seed: int,
+    lockstep: bool,
+    rate: float | None,
+    expected: Sequence[str],
+) -> dict[str, FlatParams]:
+    """What the command line fixes of a simulated run's parameters."""
+    runtime = _runtime_files(run_dir)
+    runtime["sim"] = {
+        "seed": seed,
+        "lockstep": lockstep,
+        "real_time_factor": 1.0 if lockstep or rate is None else float(rate),
+        "result_file": str(run_dir / "result.json"),
+        "wait_for_nodes": ",".join(expected),
+        "wait_for_planner": True,
+    }
+    runtime["planner"]["lockstep"] = lockstep
+    runtime["safety"]["publish_stamped_cmd"] = True
+    if lockstep:
+        # The odometry of every step comes; a node must never fall back to an older one.
+        for name in ("tracking", "planner", "safety"):
+            runtime[name]["odom_wait_s"] = LOCKSTEP_ODOM_WAIT_S
+    return runtime
+
+
+# --- commands ------------------------------------------------------------------------------------
+
+
+def _percentile_ms(samples: Sequence[float], q: float) -> float | None:
+    return round(float(np.percentile(1e3 * np.asarray(samples), q)), 4) if len(samples) else None
+
+
+def _latency_line(latency_s: Sequence[float]) -> str:
+    if not latency_s:
+        return "scan -> /cmd_vel latency: no samples"
+    return (
+        f"scan -> /cmd_vel latency: p50 {_percentile_ms(latency_s, 50):.2f} ms, "
+        f"p99 {_percentile_ms(latency_s, 99):.2f} ms over {len(latency_s)} steps"
+    )
+
+
+def _cmd_run(args: argparse.Namespace, scenario: Scenario) -> int:
+    from hdagap_bringup import orchestrator
+
+    graph = ("sim", *STACK_NODES, "recorder")
+    nodes = _select_nodes(args.nodes, graph)
+    if args.no_record:
+        nodes = tuple(n for n in nodes if n != "recorder")
+    if not args.lockstep and not args.rate > 0:
+        raise ParameterError("sim", "--rate", f"must be > 0, got {args.rate}")
+    run_dir, record, keep = _run_dir(args, recording="recorder" in nodes)
+    if record is None:
+        nodes = tuple(n for n in nodes if n != "recorder")
+    expected = [n for n in (*STACK_NODES, "recorder") if n != "recorder" or record is not None]
+    runtime = _sim_runtime(run_dir, args.seed, args.lockstep, args.rate, expected)
+    params = resolve_parameters(
+        scenario,
+        StackParams.for_scenario(scenario, args.mode),
+        [n for n in graph if n != "recorder" or record is not None],
+        sim_time=True,
+        user_files=args.params,
+        runtime=runtime,
+    )
+    label = f"{scenario.name} seed {args.seed}" + (
+        " lockstep" if args.lockstep else f" x{args.rate:g}"
+    )
+    plan = orchestrator.RunPlan(
+        mode="sim",
+        params=params,
+        nodes=nodes,
+        run_dir=run_dir,
+        record=record,
+        keep_run_dir=keep,
+        domain_id=args.domain_id,
+        default_domain_id=0 if args.nodes else None,
+        goal_xy_m=scenario.goal_xy_m,
+        label=label,
+        status=not args.no_status,
+    )
+    outcome = orchestrator.run(plan)
+    if outcome.result is not None:
+        r = outcome.result
+        wall = max(r["wall_s"], 1e-9)
+        print(
+            f"{label}: {r['outcome']} after {r['steps']} steps ({r['time_s']:.1f} s sim, "
+            f"{r['wall_s']:.1f} s wall, {r['steps'] / wall:.0f} steps/s), "
+            f"min clearance {r['min_clearance_m']:.4f} m"
+        )
+        print(_latency_line(r["latency_s"]))
+    elif outcome.interrupted:
+        print(f"{label}: interrupted")
+    elif "sim" not in nodes and outcome.exit_code == 0:
+        print(f"{label}: stopped ({outcome.commands} /cmd_vel seen)")
+    if record is not None and outcome.exit_code != EXIT_BAD_CONFIG:
+        print(f"recording: {record} (parameters: {plan.params_file})")
+    return outcome.exit_code
+
+
+def _cmd_robot(args: argparse.Namespace) -> int:
+    from hdagap_bringup import orchestrator
+
+    nodes = _select_nodes(args.nodes, (*STACK_NODES, "recorder"))
+    run_dir, record, keep = _run_dir(args, recording="recorder" in nodes and not args.no_record)
+    if record is None:
+        nodes = tuple(n for n in nodes if n != "recorder")
+    scenario = get_scenario("paper-20")
+    runtime = _runtime_files(run_dir)
+    if args.goal is not None:
+        for name in ("planner", "safety"):
+            runtime.setdefault(name, {}).update(
+                {"goal_source": "parameter", "goal_x_m": args.goal[0], "goal_y_m": args.goal[1]}
+            )
+    params = resolve_parameters(
+        scenario,
+        StackParams.for_scenario(scenario, args.mode),
+        [*STACK_NODES, *(["recorder"] if record is not None else [])],
+        sim_time=False,
+        user_files=args.params,
+        runtime=runtime,
+    )
+    remaps = {
+        source: target
+        for source, target in (
+            ("/scan", args.scan_topic),
+            ("/odom", args.odom_topic),
+            ("/cmd_vel", args.cmd_vel_topic),
+        )
+        if source != target
+    }
+    plan = orchestrator.RunPlan(
+        mode="robot",
+        params=params,
+        nodes=nodes,
+        run_dir=run_dir,
+        record=record,
+        keep_run_dir=keep,
+        remaps=remaps,
+        domain_id=args.domain_id,
+        default_domain_id=0,
+        goal_xy_m=tuple(args.goal) if args.goal else None,
+        label="robot",
+        status=not args.no_status,
+    )
+    outcome = orchestrator.run(plan)
+    if outcome.exit_code == 0:
+        seen = f"{outcome.commands} {args.cmd_vel_topic} seen"
+        print(f"robot: stopped after {outcome.wall_s:.1f} s, {seen}")
+    if record is not None:
+        print(f"recording: {record} (parameters: {plan.params_file})")
+    return outcome.exit_code
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from hdagap_bringup import orchestrator
+    from hdagap_msgs_py.topics import SENSOR_INPUTS
+
+    if not args.recording.is_file():
+        raise ParameterError("bringup", "recording", f"no such file {args.recording}")
+    if not args.rate > 0:
+        raise ParameterError("bringup", "--rate", f"must be > 0, got {args.rate}")
+    nodes: tuple[str, ...] = ()
+    params: dict[str, FlatParams] = {}
+    record = None
+    run_dir = _scratch_dir("hdagap-replay-")
+    keep = False
+    if args.live_stack:
+        run_dir, record, keep = _run_dir(args, recording=not args.no_record)
+        nodes = (*STACK_NODES, *(["recorder"] if record is not None else []))
+        scenario = get_scenario("paper-20")
+        params = resolve_parameters(
+            scenario,
+            StackParams.for_scenario(scenario, args.mode),
+            nodes,
+            sim_time=True,
+            user_files=args.params,
+            runtime=_runtime_files(run_dir),
+        )
+    topics = _replay_topics(args.recording, SENSOR_INPUTS) if args.live_stack else None
+    plan = orchestrator.RunPlan(
+        mode="replay",
+        params=params,
+        nodes=nodes,
+        run_dir=run_dir,
+        record=record,
+        keep_run_dir=keep,
+        domain_id=args.domain_id,
+        label=f"replay {args.recording.name}",
+        status=not args.no_status,
+        replay=orchestrator.ReplayPlan(args.recording, args.rate, topics),
+    )
+    outcome = orchestrator.run(plan)
+    if outcome.playback is not None:
+        from hdagap_bringup.player import format_report
+
+        print(format_report(outcome.playback))
+    if outcome.exit_code == 0:
+        what = f", live stack sent {outcome.commands} /cmd_vel" if args.live_stack else ""
+        print(f"replay of {args.recording}: done in {outcome.wall_s:.1f} s{what}")
+        if record is not None:
+            print(f"recording: {record} (parameters: {plan.params_file})")
+    return outcome.exit_code
+
+
+def _replay_topics(path: Path, wanted: Sequence[str]) -> tuple[str, ...]:
+    from hdagap_bringup.mcap_io import Recording
+
+    recorded = Recording(path).topics
+    return tuple(t for t in wanted if t in recorded)
+
+
+def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) -> int:
     if args.episodes < 1 or args.workers < 1:
         print("error: --episodes and --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_CONFIG
     modes = MODES if args.mode == "all" else (args.mode,)
-    reports = run_benchmark(
-        scenario, modes, args.episodes, args.seed, args.workers, progress=not args.no_progress
-    )
-    document = build_report(scenario, reports, args.seed, ["python", "-m", "hdagap_bringup", *argv])
+    if args.graph:
+        reports = {}
+        for mode in modes:
+            report = _graph_benchmark(args, scenario, mode)
+            if report is None:
+                return EXIT_NODE_FAILED
+            reports[mode] = report
+    else:
+        reports = run_benchmark(
+            scenario, modes, args.episodes, args.seed, args.workers, progress=not args.no_progress
+        )
+    command = ["python", "-m", "hdagap_bringup", *argv]
+    document = build_report(scenario, reports, args.seed, command)
     table = markdown_table(scenario, reports)
     if args.json:
         write_json(args.json, document)
     if args.markdown:
         args.markdown.write_text(table + "\n")
     print(table)
+    if args.graph:
+        for mode, report in reports.items():
+            lat = report["latency_ms"]["scan_to_cmd_vel"]
+            print(
+                f"{mode}: scan -> /cmd_vel p50 {lat['p50']} ms, p99 {lat['p99']} ms (n={lat['n']})"
+            )
     return 0
 
 
-def _run(args: argparse.Namespace, scenario: Scenario) -> int:
+def _graph_benchmark(
+    args: argparse.Namespace, scenario: Scenario, mode: str
+) -> dict[str, Any] | None:
+    """Episodes through the processes, aggregated like the in-process benchmark (+ latency)."""
+    from tqdm import tqdm
+
+    from hdagap_bringup import orchestrator
+    from hdagap_bringup.episode import episode_seed
+
+    if args.rate is not None and not args.rate > 0:
+        raise ParameterError("sim", "--rate", f"must be > 0, got {args.rate}")
+    lockstep = args.rate is None
+    episodes: list[dict[str, Any]] = []
+    timings: dict[str, list[float]] = {}
+    latency_s: list[float] = []
+    bar = tqdm(
+        total=args.episodes,
+        desc=f"{scenario.name} {mode} graph",
+        unit="ep",
+        disable=args.no_progress,
+    )
+    for index in range(args.episodes):
+        seed = episode_seed(args.seed, index)
+        run_dir = _scratch_dir("hdagap-bench-")
+        nodes = ("sim", *STACK_NODES)
+        runtime = _sim_runtime(run_dir, seed, lockstep, args.rate, STACK_NODES)
+        params = resolve_parameters(
+            scenario,
+            StackParams.for_scenario(scenario, mode),
+            nodes,
+            sim_time=True,
+            user_files=args.params,
+            runtime=runtime,
+        )
+        plan = orchestrator.RunPlan(
+            mode="sim",
+            params=params,
+            nodes=nodes,
+            run_dir=run_dir,
+            keep_run_dir=False,
+            status=False,
+            label=f"{scenario.name} episode {index}",
+        )
+        outcome = orchestrator.run(plan)
+        if outcome.result is None:
+            bar.close()
+            print(
+                f"error: episode {index} (seed {seed}) did not finish: {outcome.failure}; "
+                f"run folder {run_dir}",
+                file=sys.stderr,
+            )
+            return None
+        node_timings, counters = orchestrator.merge_node_stats(outcome.stats)
+        for module, samples in node_timings.items():
+            timings.setdefault(module, []).extend(samples)
+        r = outcome.result
+        latency_s.extend(r["latency_s"])
+        episodes.append(
+            {
+                "index": index,
+                "seed": seed,
+                "outcome": r["outcome"],
+                "steps": r["steps"],
+                "time_s": r["time_s"],
+                "min_clearance_m": r["min_clearance_m"],
+                "counters": counters,
+            }
+        )
+        bar.update()
+    bar.close()
+    report = aggregate(episodes, timings)
+    report["latency_ms"] = {
+        "scan_to_cmd_vel": {
+            "p50": _percentile_ms(latency_s, 50),
+            "p99": _percentile_ms(latency_s, 99),
+            "n": len(latency_s),
+        }
+    }
+    report["graph"] = {"lockstep": lockstep, "real_time_factor": args.rate, "nodes": list(nodes)}
+    return report
+
+
+def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
     from hdagap_bringup.episode import run_episode
-    from hdagap_bringup.stack import StackParams
 
     result = run_episode(scenario, args.seed, StackParams.for_scenario(scenario, args.mode))
     print(
@@ -93,14 +595,23 @@ def _run(args: argparse.Namespace, scenario: Scenario) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    if not argv or argv[0].startswith("-"):
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = ["run", *argv]
     args = parser.parse_args(argv)
     try:
-        scenario = _scenario_from(args)
-    except ValueError as exc:
+        if args.command == "robot":
+            return _cmd_robot(args)
+        if args.command == "replay":
+            return _cmd_replay(args)
+        try:
+            scenario = _scenario_from(args)
+        except ValueError as exc:
+            raise ParameterError("sim", "scenario", str(exc)) from None
+        if args.command == "bench":
+            return _cmd_bench(args, scenario, argv)
+        if args.command == "episode":
+            return _cmd_episode(args, scenario)
+        return _cmd_run(args, scenario)
+    except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_CONFIG
-    if args.command == "bench":
-        return _bench(args, scenario, argv)
-    return _run(args, scenario)
