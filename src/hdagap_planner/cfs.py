@@ -25,10 +25,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import osqp
 import scipy.sparse as sp
 
 from hdagap_msgs_py.types import FloatArray
+
+IntArray = npt.NDArray[np.intp]
 
 _ACCEPTED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
@@ -89,7 +92,19 @@ class CFSOptimizer:
         h = (self._qr + self._qs)[1:, 1:]
         slack = sp.eye(horizon_steps) * (2.0 * params.slack_weight)
         self._p = sp.triu(sp.block_diag([2.0 * h, 2.0 * h, slack]), format="csc")
-        self._reach_rows = self._reach_matrix()
+        # The rows that do not change between iterations (step reach, slack >= 0), as COO
+        # triplets and bounds, so that each iteration builds its constraint matrix in one call.
+        reach = self._reach_matrix()
+        slack_rows = sp.hstack(
+            [sp.csr_matrix((horizon_steps, 2 * horizon_steps)), sp.eye(horizon_steps)]
+        )
+        fixed = sp.vstack([reach, slack_rows]).tocoo()
+        self._fixed_rows, self._fixed_cols, self._fixed_vals = fixed.row, fixed.col, fixed.data
+        self._fixed_count = fixed.shape[0]
+        bound = params.reach_fraction
+        n_reach = reach.shape[0]
+        self._fixed_lower = np.concatenate([np.full(n_reach, -bound), np.zeros(horizon_steps)])
+        self._fixed_upper = np.concatenate([np.full(n_reach, bound), np.full(horizon_steps, np.inf)])
 
     def _reach_matrix(self) -> sp.csr_matrix:
         """Rows ``d_k . (z[i] - z[i-1])`` for the octagon's four directions, every step."""
@@ -131,15 +146,20 @@ class CFSOptimizer:
         iterate = reference_m.copy()
         solved = True
         for _ in range(self.params.iterations):
-            a, lower = self._safety_rows(iterate, centers_xy_m, d_safe_m)
-            reach = self._reach_rows
-            bound = self.params.reach_fraction
-            slack_rows = sp.hstack([sp.csr_matrix((n, 2 * n)), sp.eye(n)])
-            a_all = sp.vstack([a, reach, slack_rows], format="csc")
-            lo = np.concatenate([lower, np.full(reach.shape[0], -bound), np.zeros(n)])
-            hi = np.concatenate(
-                [np.full(len(lower), np.inf), np.full(reach.shape[0], bound), np.full(n, np.inf)]
+            (rows, cols, vals), lower = self._safety_rows(iterate, centers_xy_m, d_safe_m)
+            m = len(lower)
+            a_all = sp.csc_matrix(
+                (
+                    np.concatenate([vals, self._fixed_vals]),
+                    (
+                        np.concatenate([rows, m + self._fixed_rows]),
+                        np.concatenate([cols, self._fixed_cols]),
+                    ),
+                ),
+                shape=(m + self._fixed_count, 3 * n),
             )
+            lo = np.concatenate([lower, self._fixed_lower])
+            hi = np.concatenate([np.full(m, np.inf), self._fixed_upper])
             solver = osqp.OSQP()
             solver.setup(
                 self._p, q, a_all, lo, hi,
@@ -164,8 +184,9 @@ class CFSOptimizer:
 
     def _safety_rows(
         self, iterate: FloatArray, centers: FloatArray, d_safe: FloatArray
-    ) -> tuple[sp.csr_matrix, FloatArray]:
-        """Linearised distance constraints ``n . z[i] + slack[i] >= b`` around the iterate."""
+    ) -> tuple[tuple[IntArray, IntArray, FloatArray], FloatArray]:
+        """Linearised distance constraints ``n . z[i] + slack[i] >= b`` around the iterate, as
+        COO triplets ``(rows, cols, values)`` over ``(z_x, z_y, slack)`` and the bounds ``b``."""
         n = self.horizon_steps
         scale = self.params.reach_m
         x0 = iterate[0]
@@ -174,7 +195,8 @@ class CFSOptimizer:
         radius = d_safe[1:]
         step, agent = np.nonzero(dist < radius + self.params.constraint_range_m)
         if len(step) == 0:
-            return sp.csr_matrix((0, 3 * n)), np.zeros(0)
+            empty = np.zeros(0, dtype=np.intp)
+            return (empty, empty, np.zeros(0)), np.zeros(0)
         normal = rel[step, agent] / np.maximum(dist[step, agent], 1e-12)[:, None]
         # n . (x0 + scale z - o) >= r  <=>  n . z >= (r - n . (x0 - o)) / scale
         offset = np.einsum("kd,kd->k", normal, x0 - centers[1 + step, agent])
@@ -183,7 +205,7 @@ class CFSOptimizer:
         rows = np.concatenate([k, k, k])
         cols = np.concatenate([step, n + step, 2 * n + step])
         vals = np.concatenate([normal[:, 0], normal[:, 1], np.ones(len(step))])
-        return sp.csr_matrix((vals, (rows, cols)), shape=(len(step), 3 * n)), lower
+        return (rows, cols, vals), lower
 
 
 def max_violation(positions_m: FloatArray, centers_xy_m: FloatArray, d_safe_m: FloatArray) -> float:
