@@ -171,7 +171,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help="--graph: real-time factor instead of lockstep (the default: outcomes as in-process)",
     )
-    bench.add_argument("--params", type=Path, action="append", default=[], metavar="FILE")
+    bench.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="--graph: ROS 2 parameter file over the defaults; repeatable",
+    )
 
     episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
     _add_scenario_args(episode)
@@ -469,6 +476,11 @@ def _replay_topics(path: Path, wanted: Sequence[str]) -> tuple[str, ...]:
 def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) -> int:
     if args.episodes < 1 or args.workers < 1:
         print("error: --episodes and --workers must be >= 1", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if args.params and not args.graph:
+        # The in-process benchmark runs the defaults of StackParams.for_scenario; ignoring the
+        # file silently would report numbers for parameters the user did not ask for.
+        print("error: --params applies to bench --graph only", file=sys.stderr)
         return EXIT_BAD_CONFIG
     modes = MODES if args.mode == "all" else (args.mode,)
     if args.graph:

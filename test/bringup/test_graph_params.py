@@ -161,6 +161,11 @@ def test_bad_flags_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert "unknown scenario" in capsys.readouterr().err
     assert main(["--rate", "0", "--no-record"]) == 2
     assert main(["replay", str(tmp_path / "none.mcap")]) == 2
+    capsys.readouterr()
+    params = tmp_path / "params.yaml"
+    params.write_text("safety:\n  ros__parameters:\n    ssa:\n      d_min_m: 0.12\n")
+    assert main(["bench", "--episodes", "1", "--params", str(params)]) == 2
+    assert "--graph only" in capsys.readouterr().err
 
 
 def test_node_command_lines(tmp_path: Path) -> None:
