@@ -13,7 +13,7 @@ import multiprocessing
 import os
 import platform
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,11 +34,11 @@ class _Task:
     mode: str
     index: int
     seed: int
+    params: StackParams
 
 
 def _run_task(task: _Task) -> tuple[str, int, dict[str, Any], dict[str, list[float]]]:
-    params = StackParams.for_scenario(task.scenario, task.mode)
-    result = run_episode(task.scenario, episode_seed(task.seed, task.index), params)
+    result = run_episode(task.scenario, episode_seed(task.seed, task.index), task.params)
     summary = result.summary()
     summary["index"] = task.index
     return task.mode, task.index, summary, result.timings_s
@@ -89,10 +89,16 @@ def run_benchmark(
     seed: int,
     workers: int = 1,
     progress: bool = True,
+    stack_params: Mapping[str, StackParams] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Run ``episodes`` episodes per mode; returns one aggregated report per mode."""
+    """Run ``episodes`` episodes per mode; returns one aggregated report per mode.
+
+    ``stack_params`` maps a mode to the stack's parameters; by default
+    ``StackParams.for_scenario(scenario, mode)``.
+    """
     modes = list(modes)
-    tasks = [_Task(scenario, m, i, seed) for m in modes for i in range(episodes)]
+    chosen = {m: (stack_params or {}).get(m) or StackParams.for_scenario(scenario, m) for m in modes}
+    tasks = [_Task(scenario, m, i, seed, chosen[m]) for m in modes for i in range(episodes)]
     per_mode: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     timings: dict[str, dict[str, list[float]]] = {m: {t: [] for t in TIMED_MODULES} for m in modes}
     bar = tqdm(total=len(tasks), desc=f"{scenario.name}", unit="ep", disable=not progress)

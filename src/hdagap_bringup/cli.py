@@ -17,6 +17,7 @@ import sys
 import tempfile
 import uuid
 from collections.abc import Sequence
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,11 @@ from hdagap_bringup.graph import (
     load_parameters,
     merge_parameters,
     node_parameters,
+    number,
+    planner_params,
+    safety_params,
+    tracking_params,
+    uncertainty_params,
 )
 from hdagap_bringup.stack import StackParams
 from hdagap_planner.planner import MODES
@@ -177,7 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FILE",
-        help="--graph: ROS 2 parameter file over the defaults; repeatable",
+        help="ROS 2 parameter file over the stack's defaults (node: ros__parameters: ...); "
+        "repeatable",
     )
 
     episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
@@ -477,11 +484,6 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
     if args.episodes < 1 or args.workers < 1:
         print("error: --episodes and --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_CONFIG
-    if args.params and not args.graph:
-        # The in-process benchmark runs the defaults of StackParams.for_scenario; ignoring the
-        # file silently would report numbers for parameters the user did not ask for.
-        print("error: --params applies to bench --graph only", file=sys.stderr)
-        return EXIT_BAD_CONFIG
     modes = MODES if args.mode == "all" else (args.mode,)
     if args.graph:
         reports = {}
@@ -491,8 +493,15 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
                 return EXIT_NODE_FAILED
             reports[mode] = report
     else:
+        stacks = {m: bench_stack_params(scenario, m, args.params) for m in modes}
         reports = run_benchmark(
-            scenario, modes, args.episodes, args.seed, args.workers, progress=not args.no_progress
+            scenario,
+            modes,
+            args.episodes,
+            args.seed,
+            args.workers,
+            progress=not args.no_progress,
+            stack_params=stacks,
         )
     command = ["python", "-m", "hdagap_bringup", *argv]
     document = build_report(scenario, reports, args.seed, command)
@@ -509,6 +518,44 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
                 f"{mode}: scan -> /cmd_vel p50 {lat['p50']} ms, p99 {lat['p99']} ms (n={lat['n']})"
             )
     return 0
+
+
+def bench_stack_params(scenario: Scenario, mode: str, files: Sequence[Path]) -> StackParams:
+    """The in-process stack's parameters: the mode's defaults with the stack nodes' sections of
+    the user's parameter files applied, exactly as the nodes would read them.
+
+    Raises:
+        ParameterError: a parameter the in-process benchmark cannot honour (the robot's limits
+            and model come from the scenario flags, the mode from ``--mode``), or a bad file.
+    """
+    base = StackParams.for_scenario(scenario, mode)
+    if not files:
+        return base
+    merged = resolve_parameters(scenario, base, STACK_NODES, sim_time=False, user_files=files)
+    detector, tracker = tracking_params(merged["tracking"])
+    planner, schedule = planner_params(merged["planner"])
+    _, reference, ssa = safety_params(merged["safety"])
+    stack = replace(
+        base,
+        detector=detector,
+        tracker=tracker,
+        uncertainty=uncertainty_params(merged["uncertainty"]),
+        planner=planner,
+        schedule=schedule,
+        reference=reference,
+        ssa=ssa,
+        goal_tolerance_m=number(merged["safety"], "goal_tolerance_m", "safety"),
+    )
+    if planner.mode != mode:
+        raise ParameterError("planner", "planner.mode", "the benchmark sets it with --mode")
+    for node in STACK_NODES:
+        applied = node_parameters(scenario, stack, node)
+        for name, value in merged[node].items():
+            if name in applied and applied[name] != value:
+                raise ParameterError(
+                    node, name, "the in-process benchmark cannot apply it (see --help; or --graph)"
+                )
+    return stack
 
 
 def _graph_benchmark(

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from hdagap_bringup import graph
-from hdagap_bringup.cli import main
+from hdagap_bringup.cli import bench_stack_params, main
+from hdagap_bringup.graph import ParameterError
 from hdagap_bringup.orchestrator import describe_exit, node_argv, stale_fastdds_shm
 from hdagap_bringup.stack import OdometryBuffer, PlanningCore, SafetyCore, StackParams
 from hdagap_msgs_py.types import Plan, RobotState, empty_tracks
@@ -162,10 +163,32 @@ def test_bad_flags_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert main(["--rate", "0", "--no-record"]) == 2
     assert main(["replay", str(tmp_path / "none.mcap")]) == 2
     capsys.readouterr()
-    params = tmp_path / "params.yaml"
-    params.write_text("safety:\n  ros__parameters:\n    ssa:\n      d_min_m: 0.12\n")
-    assert main(["bench", "--episodes", "1", "--params", str(params)]) == 2
-    assert "--graph only" in capsys.readouterr().err
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("safety:\n  ros__parameters:\n    robot:\n      v_max_mps: 0.05\n")
+    assert main(["bench", "--episodes", "1", "--params", str(robot)]) == 2
+    assert "robot.v_max_mps" in capsys.readouterr().err
+
+
+def test_in_process_bench_applies_parameter_files(tmp_path: Path) -> None:
+    scenario = get_scenario("paper-50")
+    path = tmp_path / "params.yaml"
+    path.write_text(
+        "safety:\n  ros__parameters:\n    ssa:\n      d_min_m: 0.12\n"
+        "planner:\n  ros__parameters:\n    schedule:\n      latency_steps: 3\n"
+    )
+    stack = bench_stack_params(scenario, "dagap", [path])
+    default = StackParams.for_scenario(scenario, "dagap")
+    assert stack.ssa.d_min_m == 0.12
+    assert stack.schedule.latency_steps == 3
+    assert stack == replace(
+        default,
+        ssa=replace(default.ssa, d_min_m=0.12),
+        schedule=replace(default.schedule, latency_steps=3),
+    )
+    assert bench_stack_params(scenario, "full", []) == StackParams.for_scenario(scenario, "full")
+    path.write_text("planner:\n  ros__parameters:\n    planner:\n      mode: sgap\n")
+    with pytest.raises(ParameterError, match="planner.mode"):
+        bench_stack_params(scenario, "full", [path])
 
 
 def test_node_command_lines(tmp_path: Path) -> None:
