@@ -235,8 +235,11 @@ def test_lockstep_episode_reaches_the_goal_and_records_every_topic(
     per_step = steps + repeats
     for topic in ("/scan", "/odom", "/clock", "/tf", "/hdagap/ground_truth"):
         assert steps <= counts[topic] <= per_step, topic
+    # Tracking answers every copy of a repeated scan it receives, uncertainty every copy of the
+    # tracks; under load these copies outnumber the simulator's repeats (seen once: 579
+    # safe-distance tables for 504 steps + repeats). Twice the steps still catches a loop.
     for topic in ("/hdagap/tracks", "/hdagap/safe_distances"):
-        assert steps <= counts[topic] <= per_step, topic
+        assert steps <= counts[topic] <= 2 * per_step, topic
     assert steps <= counts[CMD_VEL] <= per_step + 5  # plus the zero commands at shutdown
     assert steps / 6 <= counts["/hdagap/plan"] <= steps / 5 + 2 + repeats  # every 5 steps or more
     assert counts["/goal_pose"] == 1 and counts["/hdagap/markers"] >= steps
