@@ -29,7 +29,6 @@ import os
 import random
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
+import domain_coordinator
 import numpy as np
 import rclpy
 from geometry_msgs.msg import Twist
@@ -66,9 +66,6 @@ REPLAY_STARTUP_TIMEOUT_S = 120.0
 
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 3.0
-
-DOMAIN_PORT_BASE = 32768
-"""``domain_coordinator``'s convention: holding TCP port ``base + id`` reserves domain ``id``."""
 
 SHM_DIR = Path("/dev/shm")
 
@@ -163,23 +160,16 @@ def _unlink(path: Path) -> bool:
 
 @contextlib.contextmanager
 def free_domain_id() -> Iterator[int]:
-    """A ROS domain id in 1..100 that no other run holds, held until the context ends (the
-    ``domain_coordinator`` convention: a bound TCP port ``32768 + id``)."""
-    candidates = list(range(1, 101))
-    random.shuffle(candidates)
-    for domain_id in candidates:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        try:
-            sock.bind(("", DOMAIN_PORT_BASE + domain_id))
-        except OSError:
-            sock.close()
-            continue
-        try:
-            yield domain_id
-        finally:
-            sock.close()
-        return
-    raise RuntimeError("no free ROS domain id in 1..100")
+    """A ROS domain id in 1..100 that no other run holds, held until the context ends
+    (``domain_coordinator``: a bound TCP port per id). Ids are tried in random order, so that
+    parallel runs rarely contend for the same one.
+
+    Raises:
+        RuntimeError: every id is taken.
+    """
+    candidates = iter(random.sample(range(1, 101), 100))
+    with domain_coordinator.domain_id(selector=lambda: next(candidates)) as domain_id:
+        yield domain_id
 
 
 @contextlib.contextmanager

@@ -8,19 +8,15 @@ from __future__ import annotations
 
 import base64
 import json
-import os
-import random
 import re
 import select
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import domain_coordinator
 import pytest
 from geometry_msgs.msg import PoseStamped, Twist
 from nav_msgs.msg import Odometry
@@ -80,25 +76,6 @@ while not stop:
     executor.spin_once(timeout_sec=0.05)
 print(json.dumps({"got": got, "clock_ns": clock_ns}), flush=True)
 """
-
-
-def _random_domain_selector() -> Iterator[int]:
-    start = random.randrange(100)
-    return (1 + (start + k) % 100 for k in range(100))
-
-
-@pytest.fixture
-def ros_env(tmp_path: Path) -> Iterator[dict[str, str]]:
-    """Environment for ROS subprocesses: a reserved free domain, localhost discovery, logs here."""
-    selector = _random_domain_selector()
-    with domain_coordinator.domain_id(selector=lambda: next(selector)) as domain:
-        yield {
-            **os.environ,
-            "ROS_DOMAIN_ID": str(domain),
-            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "ROS_LOG_DIR": str(tmp_path / "ros_log"),
-            "PYTHONUNBUFFERED": "1",
-        }
 
 
 def _stamped(message: Any, t_ns: int) -> Any:

@@ -8,18 +8,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import random
 import signal
 import subprocess
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import domain_coordinator
 import pytest
 from geometry_msgs.msg import Twist
 from mcap.exceptions import McapError
@@ -114,25 +110,6 @@ rclpy.shutdown()
 FIXTURE_TOPICS = ("/clock", "/scan", "/odom", "/hdagap/plan", "/cmd_vel", "/hdagap/tracks")
 STAMPED = {"/scan", "/odom", "/hdagap/plan", "/hdagap/tracks", "/tf"}
 STEP_NS = 100_000_000
-
-
-def _random_domain_selector() -> Iterator[int]:
-    start = random.randrange(100)
-    return (1 + (start + k) % 100 for k in range(100))
-
-
-@pytest.fixture
-def ros_env(tmp_path: Path) -> Iterator[dict[str, str]]:
-    """Environment for ROS subprocesses: a reserved free domain, localhost discovery, logs here."""
-    selector = _random_domain_selector()
-    with domain_coordinator.domain_id(selector=lambda: next(selector)) as domain:
-        yield {
-            **os.environ,
-            "ROS_DOMAIN_ID": str(domain),
-            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "ROS_LOG_DIR": str(tmp_path / "ros_log"),
-            "PYTHONUNBUFFERED": "1",
-        }
 
 
 def _start_recorder(env: dict[str, str], out: Path, *args: str) -> subprocess.Popen[bytes]:

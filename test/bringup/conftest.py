@@ -1,0 +1,24 @@
+"""Fixtures shared by the bringup tests that run ROS in subprocesses."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from hdagap_bringup.orchestrator import free_domain_id
+
+
+@pytest.fixture
+def ros_env(tmp_path: Path) -> Iterator[dict[str, str]]:
+    """Environment for ROS subprocesses: a reserved free domain, localhost discovery, logs here."""
+    with free_domain_id() as domain:
+        yield {
+            **os.environ,
+            "ROS_DOMAIN_ID": str(domain),
+            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+            "ROS_LOG_DIR": str(tmp_path / "ros_log"),
+            "PYTHONUNBUFFERED": "1",
+        }
