@@ -5,18 +5,26 @@ is no plan or the goal is reached), filtered by :class:`~hdagap_safety.ssa.SSAFi
 tracked agents, and sent as the velocity it produces after one control step. The SSA sees the
 tracker's estimates only, never ground truth (the authors' code did; see PAPER.md), and it still
 filters the goal-stop brake: a stopped robot may have to move out of an agent's way.
+
+When the SSA is infeasible, the step is filtered again with the reference toward the escape
+heading of :mod:`hdagap_safety.escape` (the plan's direction preferred), so that among the
+controls of least violation the robot gets the one that turns and drives out of the trap; it
+keeps that reference until no safety index is active any more.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from hdagap_msgs_py.kinematics import RobotModel
+from hdagap_msgs_py.kinematics import RobotModel, UnicycleModel
 from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
-from hdagap_safety.reference import ReferenceController, ReferenceParams
+from hdagap_safety.escape import escape_velocity
+from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
 from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams
 
-COUNTER_NAMES = ("steps", "modified", "infeasible", "no_plan", "goal_stop")
+COUNTER_NAMES = ("steps", "modified", "infeasible", "escape", "no_plan", "goal_stop")
 """Counters kept by :class:`SafetyController` (all present from the start, at 0)."""
 
 
@@ -28,7 +36,8 @@ class SafetyController:
             reference brakes. May be reassigned when a new goal arrives.
         goal_tolerance_m: radius of the goal stop, m.
         counters: ``steps``, ``modified`` (SSA changed the control), ``infeasible`` (no control
-            met every safety constraint), ``no_plan`` (braked for lack of a plan), ``goal_stop``.
+            met every safety constraint), ``escape`` (steps steered toward the escape heading),
+            ``no_plan`` (braked for lack of a plan), ``goal_stop``.
     """
 
     def __init__(
@@ -56,6 +65,7 @@ class SafetyController:
         self.goal_xy = goal_xy
         self.goal_tolerance_m = goal_tolerance_m
         self.counters = Counters({name: 0 for name in COUNTER_NAMES})
+        self._escaping = False
 
     def at_goal(self, state: RobotState) -> bool:
         """Whether the robot is within the goal tolerance (never without a goal)."""
@@ -96,9 +106,50 @@ class SafetyController:
             u_ref = self.reference.control(state, plan, t_s, dt_s)
         agents_xy = np.column_stack([tracks["x"], tracks["y"]])
         agents_vel = np.column_stack([tracks["vx"], tracks["vy"]])
-        u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
+        escape = self.ssa.params.escape
+        if not self._escaping:
+            u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
+            self._escaping = info.infeasible and escape.enabled
+        if self._escaping:
+            self.counters.incr("escape")
+            u_escape = self._escape_reference(state, plan, agents_xy, agents_vel, t_s, dt_s)
+            u, info = self.ssa.filter(state, u_escape, agents_xy, agents_vel, dt_s)
+            if info.infeasible:
+                # No control meets every constraint; the least-violation control is decided by
+                # one step's derivatives (and by round-off where the robot at rest has no
+                # authority), the escape heading by seconds of prediction: take the latter.
+                u = u_escape
+            # Keep escaping until no safety index is active, or the plan would turn the robot
+            # straight back into the trap it just left.
+            self._escaping = info.n_active > 0
         if info.modified:
             self.counters.incr("modified")
         if info.infeasible:
             self.counters.incr("infeasible")
         return self.model.command_from_control(state, u, dt_s), info
+
+    def _escape_reference(
+        self,
+        state: RobotState,
+        plan: Plan | None,
+        agents_xy: np.ndarray,
+        agents_vel: np.ndarray,
+        t_s: float,
+        dt_s: float,
+    ) -> np.ndarray:
+        """Reference control toward the escape heading, the plan's direction preferred."""
+        preferred = None
+        if plan is not None and len(plan.positions_m):
+            preferred = sample_plan(plan, t_s + dt_s)[1]
+        limits = self.model.limits
+        turn_rate = limits.yaw_rate_max_radps if isinstance(self.model, UnicycleModel) else math.inf
+        v_escape, _ = escape_velocity(
+            state,
+            agents_xy,
+            agents_vel,
+            preferred,
+            self.ssa.params.escape,
+            v_max_mps=limits.v_max_mps,
+            turn_rate_radps=turn_rate,
+        )
+        return self.reference.track_velocity(state, v_escape, dt_s)

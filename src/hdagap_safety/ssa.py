@@ -28,12 +28,13 @@ distance to ``u_ref`` is measured in controls normalised by the model's limits, 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
 from hdagap_msgs_py.types import FloatArray, RobotState
+from hdagap_safety.escape import EscapeParams
 from hdagap_safety.qp2d import solve_box_qp_2d
 
 _MIN_DISTANCE_M = 1e-9
@@ -53,12 +54,15 @@ class SSAParams:
         eta: required decay rate of an active safety index, in 1/s (``phi_dot <= -eta phi``).
         control_weights: diagonal of ``W`` in ``(u - u_ref)^T W (u - u_ref)``; ``None`` means
             ``1 / u_max^2`` per component from the model's limits (see the module docstring).
+        escape: the reference used instead of the plan's on infeasible steps (not in the
+            paper; :mod:`hdagap_safety.escape`).
     """
 
     d_min_m: float = 0.1
     k: float = 0.1
     eta: float = 0.5
     control_weights: tuple[float, float] | None = None
+    escape: EscapeParams = field(default_factory=EscapeParams)
 
     def __post_init__(self) -> None:
         weights_ok = self.control_weights is None or (

@@ -42,6 +42,7 @@ def test_free_space_command_follows_the_plan(model: RobotModel) -> None:
         "steps": 1,
         "modified": 0,
         "infeasible": 0,
+        "escape": 0,
         "no_plan": 0,
         "goal_stop": 0,
     }

@@ -17,6 +17,12 @@ safety:
       d_min_m: 0.1
       k: 0.1
       eta: 0.5
+      escape:
+        enabled: true
+        horizon_s: 4.0
+        n_headings: 36
+        n_samples: 20
+        clear_m: 0.1
     goal_tolerance_m: 0.02
     publish_stamped_cmd: false
     use_ssa: true
