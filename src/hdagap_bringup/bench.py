@@ -22,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hdagap_bringup.episode import episode_seed, run_episode
+from hdagap_bringup.failures import FAILURE_MODES
 from hdagap_bringup.stack import TIMED_MODULES, StackParams
 from hdagap_sim.scenarios import Scenario
 
@@ -75,8 +76,16 @@ def aggregate(episodes: list[dict[str, Any]], timings: dict[str, list[float]]) -
     report["min_separation_worst"] = float(np.min(clearances)) if clearances else None
     report["timing_ms"] = {m: _percentiles_ms(timings.get(m, [])) for m in TIMED_MODULES}
     report["counters"] = dict(sorted(counters.items()))
+    report["failure_modes"] = {
+        o: {
+            m: sum(e["outcome"] == o and e.get("failure_mode") == m for e in episodes)
+            for m in FAILURE_MODES
+        }
+        for o in ("collision", "timeout")
+    }
+    per_episode_keys = ("index", "seed", "outcome", "steps", "min_clearance_m", "failure_mode")
     report["per_episode"] = sorted(
-        ({k: e[k] for k in ("index", "seed", "outcome", "steps", "min_clearance_m")} for e in episodes),
+        ({k: e.get(k) for k in per_episode_keys} for e in episodes),
         key=lambda e: e["index"],
     )
     return report
@@ -151,7 +160,22 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
             f"| {mode} | {r['episodes']} | {_pct(r['success_rate'])} | {_pct(r['collision_rate'])} "
             f"| {_pct(r['timeout_rate'])} | {steps} | {sep} | {plan_s} | {ssa_s} |"
         )
+    failures = [
+        f"{mode}: {_failure_summary(r)}" for mode, r in reports.items() if "failure_modes" in r
+    ]
+    if any(not f.endswith(": none") for f in failures):
+        lines += ["", "Failure modes (see `hdagap_bringup.failures`): " + "; ".join(failures)]
     return "\n".join(lines)
+
+
+def _failure_summary(report: dict[str, Any]) -> str:
+    parts = [
+        f"{outcome} {mode} {count}"
+        for outcome, modes in report["failure_modes"].items()
+        for mode, count in modes.items()
+        if count
+    ]
+    return ", ".join(parts) or "none"
 
 
 def build_report(

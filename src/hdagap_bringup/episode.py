@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from hdagap_bringup.failures import ClassifierParams, FailureWindow, StepRecord
 from hdagap_bringup.stack import NavigationStack, StackParams
 from hdagap_sim.scenarios import Scenario
 from hdagap_sim.world import CrowdWorld
@@ -22,6 +23,7 @@ class EpisodeResult:
     min_clearance_m: float
     timings_s: dict[str, list[float]] = field(repr=False)
     counters: dict[str, int]
+    failure_mode: str | None = None
     robot_xy_m: np.ndarray | None = field(default=None, repr=False)
     agents_xy_m: list[np.ndarray] | None = field(default=None, repr=False)
 
@@ -50,9 +52,26 @@ def run_episode(
     stack = NavigationStack(params, scenario.make_robot_model(), scenario.goal_xy_m, scenario.dt_s)
     robot_xy = [world.robot.position]
     agents_xy = [world.agent_xy_m.copy()] if keep_trace else None
+    window = FailureWindow(
+        ClassifierParams(
+            dt_s=scenario.dt_s,
+            sensor_range_m=scenario.sensor_range_m,
+            agent_radius_m=scenario.agent_radius_m,
+            v_max_mps=scenario.v_max_mps,
+        )
+    )
     while world.outcome == "running":
         cmd = stack.step(world.scan(), world.odometry())
         world.step(cmd)
+        window.add(
+            StepRecord(
+                robot=world.robot,
+                agents_xy_m=world.agent_xy_m.copy(),
+                agents_vel_mps=world.agent_vel_mps.copy(),
+                agent_ids=world.agent_ids.copy(),
+                tracks_xy_m=np.column_stack([stack.tracks["x"], stack.tracks["y"]]),
+            )
+        )
         robot_xy.append(world.robot.position)
         if agents_xy is not None:
             agents_xy.append(world.agent_xy_m.copy())
@@ -69,6 +88,7 @@ def run_episode(
         min_clearance_m=world.min_clearance_m,
         timings_s=stack.timings_s,
         counters=counters,
+        failure_mode=window.classify(world.outcome),
         robot_xy_m=np.array(robot_xy) if keep_trace else None,
         agents_xy_m=agents_xy,
     )

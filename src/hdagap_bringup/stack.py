@@ -308,7 +308,11 @@ class OdometryBuffer:
 
 
 class NavigationStack:
-    """Tracking, uncertainty, planning and safety for one robot, stepped in lockstep."""
+    """Tracking, uncertainty, planning and safety for one robot, stepped in lockstep.
+
+    Attributes:
+        tracks: the track table of the last step (what planning and SSA used).
+    """
 
     def __init__(
         self, params: StackParams, model: RobotModel, goal_xy_m: tuple[float, float], dt_s: float
@@ -329,6 +333,7 @@ class NavigationStack:
             goal_tolerance_m=params.goal_tolerance_m,
         )
         self.step_index = 0
+        self.tracks = empty_tracks()
         self.timings_s: dict[str, list[float]] = {m: [] for m in TIMED_MODULES}
 
     @property
@@ -368,7 +373,7 @@ class NavigationStack:
         """One control step at the scan's stamp: returns the command for ``/cmd_vel``."""
         scan, odom = wire_scan(scan), wire_state(odom)
         now = scan.stamp_s
-        tracks = self.tracking.step(scan, odom)
+        tracks = self.tracks = self.tracking.step(scan, odom)
         self.timings_s["detect_track"].append(self.tracking.timings_s["detect_track"][-1])
 
         safe = None

@@ -47,12 +47,7 @@ class EscapeParams:
     clear_m: float = 0.1
 
     def __post_init__(self) -> None:
-        if (
-            self.horizon_s <= 0
-            or self.n_headings < 4
-            or self.n_samples < 2
-            or self.clear_m <= 0
-        ):
+        if self.horizon_s <= 0 or self.n_headings < 4 or self.n_samples < 2 or self.clear_m <= 0:
             raise ValueError(f"invalid escape parameters: {self}")
 
 
@@ -67,7 +62,7 @@ def predicted_clearance(
     horizon_s: float,
     n_samples: int,
 ) -> FloatArray:
-    """Closest predicted robot–agent centre distance for each heading, m.
+    """Closest predicted robot-agent centre distance for each heading, m.
 
     The robot turns from its yaw to the heading at ``turn_rate_radps`` (``inf`` for a holonomic
     robot: no turn needed), keeping its current velocity meanwhile, then drives at ``v_max_mps``

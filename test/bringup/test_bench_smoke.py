@@ -73,6 +73,12 @@ def test_mode_all_reports_every_ablation(tmp_path):
     doc = json.loads(path.read_text())
     assert set(doc["modes"]) == {"sgap", "dagap", "dagap_cfs", "full"}
     assert doc["modes"]["sgap"]["counters"].get("safety_modified", 0) == 0  # no SSA outside full
+    for report in doc["modes"].values():
+        for outcome in ("collision", "timeout"):
+            classified = sum(report["failure_modes"][outcome].values())
+            assert classified == round(report[f"{outcome}_rate"] * report["episodes"])
+        for episode in report["per_episode"]:
+            assert (episode["failure_mode"] is None) == (episode["outcome"] == "success")
 
 
 def test_bad_configuration_exits_2(capsys):

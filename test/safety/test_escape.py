@@ -42,10 +42,12 @@ def test_turning_takes_time_at_the_yaw_rate_limit() -> None:
     state = RobotState(0.0, 0.0, 0.0, 0.01, 0.0)
     args = {"v_max_mps": 0.02, "horizon_s": 4.0, "n_samples": 401}
     agent_xy, agent_vel = np.array([[0.1, 0.0]]), np.array([[-0.02, 0.0]])
-    slow = predicted_clearance(state, np.array([math.pi]), agent_xy, agent_vel,
-                               turn_rate_radps=2.0, **args)
-    instant = predicted_clearance(state, np.array([math.pi]), agent_xy, agent_vel,
-                                  turn_rate_radps=math.inf, **args)
+    slow = predicted_clearance(
+        state, np.array([math.pi]), agent_xy, agent_vel, turn_rate_radps=2.0, **args
+    )
+    instant = predicted_clearance(
+        state, np.array([math.pi]), agent_xy, agent_vel, turn_rate_radps=math.inf, **args
+    )
     assert slow[0] == pytest.approx(0.1 - 0.03 * math.pi / 2, abs=1e-3)
     assert instant[0] == pytest.approx(0.1, abs=1e-9)
 
@@ -53,8 +55,13 @@ def test_turning_takes_time_at_the_yaw_rate_limit() -> None:
 def test_no_agents_means_unbounded_clearance_and_the_preferred_direction() -> None:
     state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
     v, clearance = escape_velocity(
-        state, np.zeros((0, 2)), np.zeros((0, 2)), np.array([0.0, 1.0]), EscapeParams(),
-        v_max_mps=0.02, turn_rate_radps=2.0,
+        state,
+        np.zeros((0, 2)),
+        np.zeros((0, 2)),
+        np.array([0.0, 1.0]),
+        EscapeParams(),
+        v_max_mps=0.02,
+        turn_rate_radps=2.0,
     )
     assert clearance == math.inf
     assert v == pytest.approx([0.0, 0.02], abs=1e-12)
@@ -65,12 +72,23 @@ def test_overtaking_agent_is_escaped_sideways() -> None:
     state = RobotState(0.0, 0.0, 0.0, 0.02, 0.0)
     agent_xy, agent_vel = np.array([[-0.08, 0.0]]), np.array([[0.03, 0.0]])
     v, clearance = escape_velocity(
-        state, agent_xy, agent_vel, np.array([1.0, 0.0]), EscapeParams(),
-        v_max_mps=0.02, turn_rate_radps=2.0,
+        state,
+        agent_xy,
+        agent_vel,
+        np.array([1.0, 0.0]),
+        EscapeParams(),
+        v_max_mps=0.02,
+        turn_rate_radps=2.0,
     )
     straight = predicted_clearance(
-        state, np.array([0.0]), agent_xy, agent_vel, v_max_mps=0.02, turn_rate_radps=2.0,
-        horizon_s=EscapeParams().horizon_s, n_samples=EscapeParams().n_samples,
+        state,
+        np.array([0.0]),
+        agent_xy,
+        agent_vel,
+        v_max_mps=0.02,
+        turn_rate_radps=2.0,
+        horizon_s=EscapeParams().horizon_s,
+        n_samples=EscapeParams().n_samples,
     )[0]
     assert clearance > straight + 0.01
     assert abs(math.atan2(v[1], v[0])) > math.radians(30)

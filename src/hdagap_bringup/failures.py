@@ -1,0 +1,210 @@
+"""Why an episode failed: the last seconds of a collision or timeout, classified.
+
+Evaluation only: this module reads the simulator's ground truth next to the tracks the stack
+had, after the fact, and never feeds anything back into the stack.
+
+Categories (checked in this order, the first that applies wins):
+
+``tracking_miss``
+    The agent that was hit was within sensor range but no track stood for it (within one agent
+    radius and nearer to it than to any other agent) for at least half of the last two seconds:
+    perception failed, not planning. Two agents merged into one blob count here, and so does a
+    track confirmed too late.
+``converging_trap``
+    At least two agents closed in on the robot from directions at least 90° apart in the last
+    second: no single evasive direction stayed open.
+``overtaking_agent``
+    The agent that was hit came from behind (bearing more than 90° off the robot's heading one
+    second before) and faster than the robot can drive away.
+``blocked``
+    (timeouts) agents stayed within sensor range of the robot for most of the last seconds while
+    it made little progress.
+``other``
+    Anything else.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from hdagap_msgs_py.types import FloatArray, RobotState
+
+FAILURE_MODES = (
+    "tracking_miss",
+    "converging_trap",
+    "overtaking_agent",
+    "blocked",
+    "other",
+)
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What happened at one control step, for the classifier.
+
+    Attributes:
+        robot: the robot's true state after the step.
+        agents_xy_m: true agent centres (n, 2).
+        agents_vel_mps: true agent velocities (n, 2).
+        agent_ids: their identities (n,); a respawned agent has a new one.
+        tracks_xy_m: centres of the tracks the stack used at this step (m, 2).
+    """
+
+    robot: RobotState
+    agents_xy_m: FloatArray
+    agents_vel_mps: FloatArray
+    agent_ids: np.ndarray
+    tracks_xy_m: FloatArray
+
+    def index_of(self, agent_id: int) -> int | None:
+        """Row of the agent with ``agent_id`` at this step, or ``None`` if it did not exist."""
+        rows = np.flatnonzero(self.agent_ids == agent_id)
+        return int(rows[0]) if len(rows) else None
+
+
+@dataclass(frozen=True)
+class ClassifierParams:
+    """Thresholds of the classifier, in the scenario's units.
+
+    Attributes:
+        dt_s: control period, s.
+        sensor_range_m: lidar range, m.
+        agent_radius_m: agent radius, m (a track within this of an agent's centre "has" it).
+        v_max_mps: robot speed limit, m/s.
+        window_s: how far back the classifier looks, s.
+        miss_window_s: over how much of that a hit agent without a track counts as missed, s.
+    """
+
+    dt_s: float
+    sensor_range_m: float
+    agent_radius_m: float
+    v_max_mps: float
+    window_s: float = 3.0
+    miss_window_s: float = 2.0
+
+    @property
+    def window_steps(self) -> int:
+        return max(2, round(self.window_s / self.dt_s))
+
+    @property
+    def miss_window_steps(self) -> int:
+        return max(1, round(self.miss_window_s / self.dt_s))
+
+    @property
+    def one_second_steps(self) -> int:
+        return max(1, round(1.0 / self.dt_s))
+
+
+class FailureWindow:
+    """The last ``window_s`` of an episode, kept as it runs (a bounded deque)."""
+
+    def __init__(self, params: ClassifierParams) -> None:
+        self.params = params
+        self.steps: deque[StepRecord] = deque(maxlen=params.window_steps)
+
+    def add(self, record: StepRecord) -> None:
+        self.steps.append(record)
+
+    def classify(self, outcome: str) -> str | None:
+        """The failure mode of an episode that ended with ``outcome`` (``None`` on success)."""
+        if outcome == "success" or not self.steps:
+            return None
+        if outcome == "collision":
+            return classify_collision(list(self.steps), self.params)
+        return classify_timeout(list(self.steps), self.params)
+
+
+def _bearing_off_heading(robot: RobotState, xy: FloatArray) -> FloatArray:
+    """Absolute angle between the robot's heading and the direction to each point, rad."""
+    rel = np.atleast_2d(xy) - robot.position
+    bearing = np.arctan2(rel[:, 1], rel[:, 0]) - robot.yaw_rad
+    return np.abs(np.angle(np.exp(1j * bearing)))
+
+
+def _closing_directions(steps: list[StepRecord], params: ClassifierParams) -> FloatArray:
+    """Directions (rad, world frame) from which agents closed in to within sensor range over
+    the last second: one per agent that got nearer and ended within half the range."""
+    last, earlier = steps[-1], steps[max(0, len(steps) - 1 - params.one_second_steps)]
+    directions = []
+    for row, agent_id in enumerate(last.agent_ids):
+        then = earlier.index_of(int(agent_id))
+        if then is None:
+            continue
+        rel = last.agents_xy_m[row] - last.robot.position
+        d_now = float(np.linalg.norm(rel))
+        d_then = float(np.linalg.norm(earlier.agents_xy_m[then] - earlier.robot.position))
+        if d_now < 0.5 * params.sensor_range_m and d_now < d_then:
+            directions.append(np.arctan2(rel[1], rel[0]))
+    return np.asarray(directions)
+
+
+def _max_angular_spread(directions: FloatArray) -> float:
+    """Largest angle between any two directions, rad (0 for fewer than two)."""
+    if len(directions) < 2:
+        return 0.0
+    diff = np.angle(np.exp(1j * (directions[:, None] - directions[None, :])))
+    return float(np.max(np.abs(diff)))
+
+
+def _is_tracked(step: StepRecord, row: int, radius_m: float) -> bool:
+    """Whether some track stands for agent ``row``: it is within ``radius_m`` of the agent and
+    nearer to it than to any other agent (one blob fitted over two agents stands for one)."""
+    if len(step.tracks_xy_m) == 0:
+        return False
+    gaps = np.linalg.norm(step.tracks_xy_m[:, None, :] - step.agents_xy_m[None, :, :], axis=-1)
+    mine = (np.argmin(gaps, axis=1) == row) & (gaps[:, row] <= radius_m)
+    return bool(np.any(mine))
+
+
+def classify_collision(steps: list[StepRecord], params: ClassifierParams) -> str:
+    """Failure mode of a collision; ``steps`` ends with the colliding step."""
+    last = steps[-1]
+    hit_id = int(
+        last.agent_ids[np.argmin(np.linalg.norm(last.agents_xy_m - last.robot.position, axis=1))]
+    )
+
+    seen = missed = 0
+    for s in steps[-params.miss_window_steps :]:
+        row = s.index_of(hit_id)
+        if row is None:
+            continue
+        agent = s.agents_xy_m[row]
+        if np.linalg.norm(agent - s.robot.position) > params.sensor_range_m:
+            continue
+        seen += 1
+        if not _is_tracked(s, row, params.agent_radius_m):
+            missed += 1
+    if seen and missed >= 0.5 * seen:
+        return "tracking_miss"
+
+    if _max_angular_spread(_closing_directions(steps, params)) >= 0.5 * np.pi:
+        return "converging_trap"
+
+    before = steps[max(0, len(steps) - 1 - params.one_second_steps)]
+    row = before.index_of(hit_id)
+    if row is not None:
+        from_behind = _bearing_off_heading(before.robot, before.agents_xy_m[row])[0] > 0.5 * np.pi
+        faster = np.linalg.norm(before.agents_vel_mps[row]) > params.v_max_mps
+        if from_behind and faster:
+            return "overtaking_agent"
+    return "other"
+
+
+def classify_timeout(steps: list[StepRecord], params: ClassifierParams) -> str:
+    """Failure mode of a timeout: ``blocked`` by nearby agents, else ``other``."""
+    progress_m = float(np.linalg.norm(steps[-1].robot.position - steps[0].robot.position))
+    crowded = np.mean(
+        [
+            len(s.agents_xy_m) > 0
+            and float(np.min(np.linalg.norm(s.agents_xy_m - s.robot.position, axis=1)))
+            < params.sensor_range_m
+            for s in steps
+        ]
+    )
+    duration_s = len(steps) * params.dt_s
+    if crowded >= 0.5 and progress_m < 0.5 * params.v_max_mps * duration_s:
+        return "blocked"
+    return "other"
