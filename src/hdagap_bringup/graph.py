@@ -252,7 +252,7 @@ GOAL_PARAMS: FlatParams = {"goal_source": "topic", "goal_x_m": 0.0, "goal_y_m": 
 """``goal_source``: ``topic`` (``/goal_pose``, latched) or ``parameter`` (``goal_x_m``,
 ``goal_y_m`` in ``odom``; a later ``/goal_pose`` still replaces it)."""
 
-TRACKING_RUNTIME: FlatParams = {"publish_markers": True, "odom_wait_s": 0.05, "stats_file": ""}
+TRACKING_RUNTIME: FlatParams = {"odom_wait_s": 0.05, "stats_file": ""}
 UNCERTAINTY_RUNTIME: FlatParams = {"stats_file": ""}
 PLANNER_RUNTIME: FlatParams = {
     "lockstep": False,

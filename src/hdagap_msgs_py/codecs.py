@@ -15,7 +15,6 @@ memory order, so the packed rows are the array's own bytes: :func:`encode_table`
 from __future__ import annotations
 
 import array
-import math
 import sys
 from collections.abc import Sequence
 
@@ -28,6 +27,7 @@ from sensor_msgs.msg import LaserScan, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from hdagap_msgs_py.markers import MarkerKey, MarkerSpec
 from hdagap_msgs_py.topics import FRAME_BASE_LINK, FRAME_BASE_SCAN, FRAME_ODOM
 from hdagap_msgs_py.types import (
     GROUND_TRUTH_DTYPE,
@@ -362,127 +362,49 @@ def decode_plan(msg: Path, dt_s: float) -> Plan:
 
 # --- markers -----------------------------------------------------------------------------------
 
-_WHITE = (1.0, 1.0, 1.0, 0.6)
+_MARKER_TYPES = {
+    "line_strip": Marker.LINE_STRIP,
+    "line_list": Marker.LINE_LIST,
+    "disc": Marker.CYLINDER,
+    "arrow": Marker.ARROW,
+}
+
+DISC_THICKNESS_M = 0.001
+"""Height of the flat cylinders that draw discs and ellipses."""
 
 
-def _color(rgba: tuple[float, float, float, float]) -> ColorRGBA:
-    return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
-
-
-def _line_marker(
-    ns: str,
-    marker_id: int,
-    stamp_ns: int,
-    points_xy: Sequence[Sequence[float]] | Sequence[np.ndarray] | np.ndarray,
-    width_m: float,
-    rgba: tuple[float, float, float, float],
-    kind: int = Marker.LINE_STRIP,
-) -> Marker:
+def encode_marker(spec: MarkerSpec, stamp_ns: int, frame_id: str = FRAME_ODOM) -> Marker:
+    """One ``ADD`` marker (which replaces a marker of the same namespace and id)."""
     m = Marker()
-    m.header = header(stamp_ns, FRAME_ODOM)
-    m.ns, m.id, m.type, m.action = ns, marker_id, kind, Marker.ADD
+    m.header = header(stamp_ns, frame_id)
+    m.ns, m.id, m.type, m.action = spec.ns, spec.id, _MARKER_TYPES[spec.kind], Marker.ADD
+    m.color = ColorRGBA(r=spec.rgba[0], g=spec.rgba[1], b=spec.rgba[2], a=spec.rgba[3])
+    if spec.kind == "disc":
+        x, y = spec.points_xy_m[0]
+        _, _, qz, qw = quaternion_from_yaw(spec.angle_rad)
+        m.pose = Pose(position=Point(x=float(x), y=float(y)), orientation=Quaternion(z=qz, w=qw))
+        m.scale.x, m.scale.y, m.scale.z = spec.scale_m[0], spec.scale_m[1], DISC_THICKNESS_M
+        return m
     m.pose.orientation.w = 1.0
-    m.scale.x = width_m
-    m.color = _color(rgba)
-    m.points = [Point(x=float(x), y=float(y)) for x, y in points_xy]
+    m.points = [Point(x=float(x), y=float(y)) for x, y in spec.points_xy_m]
+    m.scale.x = spec.scale_m[0]
+    if spec.kind == "arrow":
+        # Points given: x is the shaft diameter, y the head diameter, z the head length.
+        m.scale.y, m.scale.z = spec.scale_m[1], spec.scale_m[1]
     return m
 
 
-def _delete_all(stamp_ns: int, ns: str) -> Marker:
-    m = Marker()
-    m.header = header(stamp_ns, FRAME_ODOM)
-    m.ns, m.action = ns, Marker.DELETEALL
-    return m
-
-
-def _disc_marker(
-    ns: str,
-    marker_id: int,
+def encode_markers(
+    markers: Sequence[MarkerSpec],
+    deleted: Sequence[MarkerKey],
     stamp_ns: int,
-    center_xy: Sequence[float],
-    axes_m: tuple[float, float],
-    angle_rad: float,
-    rgba: tuple[float, float, float, float],
-) -> Marker:
-    """A flat ellipse (a thin cylinder): no point list, so it is cheap to build every step."""
-    m = Marker()
-    m.header = header(stamp_ns, FRAME_ODOM)
-    m.ns, m.id, m.type, m.action = ns, marker_id, Marker.CYLINDER, Marker.ADD
-    m.pose.position = Point(x=float(center_xy[0]), y=float(center_xy[1]))
-    _, _, qz, qw = quaternion_from_yaw(angle_rad)
-    m.pose.orientation = Quaternion(z=qz, w=qw)
-    m.scale.x, m.scale.y, m.scale.z = 2 * axes_m[0], 2 * axes_m[1], 0.001
-    m.color = _color(rgba)
-    return m
-
-
-def covariance_ellipse(cov2: np.ndarray, sigmas: float) -> tuple[tuple[float, float], float]:
-    """Semi-axes (m) and orientation (rad) of the ``sigmas``-sigma ellipse of a 2x2 covariance."""
-    lam, vec = np.linalg.eigh(0.5 * (cov2 + cov2.T))
-    axes = sigmas * np.sqrt(np.maximum(lam, 0.0))
-    return (float(axes[1]), float(axes[0])), math.atan2(vec[1, 1], vec[0, 1])
-
-
-def track_markers(tracks: np.ndarray, stamp_ns: int, sigma_scale: float = 2.0) -> MarkerArray:
-    """Each track as a disc of its radius and its ``sigma_scale``-sigma position ellipse."""
-    markers = [_delete_all(stamp_ns, "tracks"), _delete_all(stamp_ns, "track_covariance")]
-    for row in tracks:
-        tid, center, radius = int(row["id"]), (row["x"], row["y"]), float(row["radius"])
-        markers.append(
-            _disc_marker(
-                "tracks", tid, stamp_ns, center, (radius, radius), 0.0, (0.2, 0.6, 1.0, 0.5)
-            )
-        )
-        axes, angle = covariance_ellipse(row["cov"][:2, :2], sigma_scale)
-        markers.append(
-            _disc_marker(
-                "track_covariance", tid, stamp_ns, center, axes, angle, (1.0, 0.8, 0.2, 0.6)
-            )
-        )
-    return MarkerArray(markers=markers)
-
-
-def plan_markers(
-    stamp_ns: int,
-    origin_xy_m: np.ndarray,
-    gaps: Sequence[tuple[np.ndarray, np.ndarray]],
-    candidates: Sequence[np.ndarray],
-    chosen: np.ndarray,
-    safe: SafeDistances | None,
-    tracks: np.ndarray,
+    frame_id: str = FRAME_ODOM,
 ) -> MarkerArray:
-    """Gaps (rays from the plan origin), candidate and chosen trajectories, safe-distance discs.
-
-    Args:
-        stamp_ns: the plan's start time.
-        origin_xy_m: the plan's first waypoint.
-        gaps: ``(start_xy, end_xy)`` tangent points of each gap.
-        candidates: DAGap trajectories ``(N+1, 2)``.
-        chosen: the planned trajectory ``(N+1, 2)``.
-        safe: the safe distances used (discs at step 0 around the tracks), if any.
-        tracks: the tracks the plan was made from.
-    """
-    namespaces = ("gaps", "candidates", "plan", "safe_distance")
-    markers = [_delete_all(stamp_ns, ns) for ns in namespaces]
-    rays = []
-    for start, end in gaps:
-        rays += [origin_xy_m, start, origin_xy_m, end]
-    if rays:
-        markers.append(
-            _line_marker("gaps", 0, stamp_ns, rays, 0.001, (0.3, 1.0, 0.3, 0.8), Marker.LINE_LIST)
-        )
-    for i, c in enumerate(candidates):
-        markers.append(_line_marker("candidates", i, stamp_ns, c, 0.001, _WHITE))
-    markers.append(_line_marker("plan", 0, stamp_ns, chosen, 0.003, (1.0, 0.2, 0.8, 1.0)))
-    if safe is not None and len(safe.track_ids):
-        row_of = {int(t): r for r, t in enumerate(tracks["id"])}
-        for tid, d in zip(safe.track_ids, safe.d_safe_m[:, 0], strict=True):
-            r = row_of.get(int(tid))
-            if r is not None:
-                center = (tracks["x"][r], tracks["y"][r])
-                disc = (float(d), float(d))
-                rgba = (1.0, 0.3, 0.3, 0.25)
-                markers.append(
-                    _disc_marker("safe_distance", int(tid), stamp_ns, center, disc, 0.0, rgba)
-                )
-    return MarkerArray(markers=markers)
+    """A ``MarkerArray``: a ``DELETE`` per vanished ``(namespace, id)``, then the markers."""
+    deletes = []
+    for ns, marker_id in deleted:
+        m = Marker()
+        m.header = header(stamp_ns, frame_id)
+        m.ns, m.id, m.action = ns, marker_id, Marker.DELETE
+        deletes.append(m)
+    return MarkerArray(markers=deletes + [encode_marker(s, stamp_ns, frame_id) for s in markers])

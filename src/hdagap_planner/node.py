@@ -24,7 +24,7 @@ from visualization_msgs.msg import MarkerArray
 from hdagap_bringup.graph import PLANNER_DONE_TOPIC, default_parameters, goal_of, planner_params
 from hdagap_bringup.node_runtime import GraphNode, run_node
 from hdagap_bringup.stack import OdometryBuffer, PlanningCore
-from hdagap_msgs_py import codecs
+from hdagap_msgs_py import codecs, markers
 from hdagap_msgs_py.topics import (
     FRAME_MAP,
     FRAME_ODOM,
@@ -36,7 +36,7 @@ from hdagap_msgs_py.topics import (
     SAFE_DISTANCES,
     TRACKS,
 )
-from hdagap_msgs_py.wire import ns_from_s, s_from_ns
+from hdagap_msgs_py.wire import s_from_ns
 
 SAFE_DISTANCE_BACKLOG = 50
 """Safe-distance tables kept while waiting for their tracks (or for a goal)."""
@@ -61,6 +61,8 @@ class PlannerNode(GraphNode):
         self.markers_pub = (
             self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
         )
+        self.board = markers.MarkerBoard()
+        self.horizon_s = planner.horizon_steps * planner.dt_s
         self.done_pub = (
             self.publisher(Clock, PLANNER_DONE_TOPIC, RELIABLE_QOS)
             if self.params["lockstep"]
@@ -126,17 +128,17 @@ class PlannerNode(GraphNode):
         self.last = (stamp_ns, plan)
         self.answer(stamp_ns, plan)
         if result is not None and self.markers_pub is not None:
-            self.markers_pub.publish(
-                codecs.plan_markers(
-                    ns_from_s(result.plan.stamp_s),
-                    result.plan.positions_m[0],
-                    [(g.start_xy_m, g.end_xy_m) for g in result.gaps],
-                    result.candidates,
-                    result.chosen,
-                    safe,
-                    tracks,
-                )
+            view = markers.robot_view(
+                result.plan.positions_m[0],
+                [(g.start_xy_m, g.end_xy_m) for g in result.gaps],
+                result.candidates,
+                result.chosen,
+                tracks,
+                safe,
+                self.core.goal_xy_m,
+                self.horizon_s,
             )
+            self.markers_pub.publish(codecs.encode_markers(*self.board.update(view), stamp_ns))
 
     def answer(self, stamp_ns: int, plan: Path | None) -> None:
         """The plan started at ``stamp_ns`` (if any), then the lockstep report of the step."""

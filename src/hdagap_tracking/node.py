@@ -1,4 +1,4 @@
-"""Tracking node: ``/scan`` + ``/odom`` -> ``/hdagap/tracks`` (and track markers).
+"""Tracking node: ``/scan`` + ``/odom`` -> ``/hdagap/tracks``.
 
 Each scan is paired with the odometry of its stamp (:class:`~hdagap_bringup.stack.OdometryBuffer`;
 after ``odom_wait_s`` without it, the latest older odometry serves), then
@@ -14,13 +14,12 @@ from typing import Any
 
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import LaserScan, PointCloud2
-from visualization_msgs.msg import MarkerArray
 
 from hdagap_bringup.graph import default_parameters, tracking_params
 from hdagap_bringup.node_runtime import GraphNode, run_node
 from hdagap_bringup.stack import OdometryBuffer, TrackingCore
 from hdagap_msgs_py import codecs
-from hdagap_msgs_py.topics import MARKERS, ODOM, SCAN, TRACKS
+from hdagap_msgs_py.topics import ODOM, SCAN, TRACKS
 from hdagap_msgs_py.types import LaserScanData
 
 
@@ -34,9 +33,6 @@ class TrackingNode(GraphNode):
         self.last: tuple[int, PointCloud2] | None = None
         self.dropped_scans = 0
         self.tracks_pub = self.publisher(PointCloud2, TRACKS)
-        self.markers_pub = (
-            self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
-        )
         self.subscribe(LaserScan, SCAN, self.on_scan)
         self.subscribe(Odometry, ODOM, self.on_odom)
 
@@ -71,8 +67,6 @@ class TrackingNode(GraphNode):
         msg = codecs.encode_tracks(tracks, stamp_ns)
         self.tracks_pub.publish(msg)
         self.last = (stamp_ns, msg)
-        if self.markers_pub is not None:
-            self.markers_pub.publish(codecs.track_markers(tracks, stamp_ns))
 
     def statistics(self) -> dict[str, Any]:
         counters = {f"tracker_{k}": v for k, v in self.core.tracker.counters.values.items()}

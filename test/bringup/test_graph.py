@@ -42,7 +42,7 @@ from hdagap_bringup.node_runtime import qos_for
 from hdagap_bringup.orchestrator import fastdds_shm_names, free_domain_id, stale_fastdds_shm
 from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py import codecs
-from hdagap_msgs_py.topics import CMD_VEL, ODOM, SCAN, TOPICS
+from hdagap_msgs_py.topics import CMD_VEL, ODOM, PLAN, SCAN, TOPICS
 from hdagap_msgs_py.types import LaserScanData, RobotState
 from hdagap_msgs_py.wire import ns_from_s
 from hdagap_sim.scenarios import get_scenario
@@ -242,7 +242,8 @@ def test_lockstep_episode_reaches_the_goal_and_records_every_topic(
         assert steps <= counts[topic] <= 2 * per_step, topic
     assert steps <= counts[CMD_VEL] <= per_step + 5  # plus the zero commands at shutdown
     assert steps / 6 <= counts["/hdagap/plan"] <= steps / 5 + 2 + repeats  # every 5 steps or more
-    assert counts["/goal_pose"] == 1 and counts["/hdagap/markers"] >= steps
+    # Markers come with each plan (not each step), a repeated step's plan excepted.
+    assert counts["/goal_pose"] == 1 and steps / 6 <= counts["/hdagap/markers"] <= counts[PLAN]
     assert last_cmd is not None and last_cmd.linear.x == 0.0 and last_cmd.angular.z == 0.0
 
 

@@ -41,6 +41,8 @@ from hdagap_bringup.mcap_schemas import (
     tf_message_definition,
 )
 from hdagap_bringup.recorder import select_topics
+from hdagap_msgs_py.codecs import encode_markers
+from hdagap_msgs_py.markers import MarkerBoard, goal_marker
 from hdagap_msgs_py.topics import TOPICS
 
 TIMEOUT_S = 35.0
@@ -245,17 +247,32 @@ def test_closed_file_reads_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
             writer.write("/cmd_vel", _twist(i), 1000 + i, 1000 + i)
             tf = encode_tf_message([Transform(i, "odom", "base_link", (float(i), 0.0, 0.0))])
             writer.write("/tf", tf, 1000 + i, i)
+        board = MarkerBoard()
+        for i in range(2):
+            drawn = [goal_marker((0.35, 0.95))] if i == 0 else []
+            markers = serialize_message(encode_markers(*board.update(drawn), 1000 + i))
+            writer.write("/hdagap/markers", markers, 1000 + i, 1000 + i)
     recording = Recording(path)
     assert recording.complete and recording.recovered_bytes == path.stat().st_size
-    assert recording.message_counts == {"/cmd_vel": 100, "/tf": 100, "/hdagap/markers": 0}
+    assert recording.message_counts == {"/cmd_vel": 100, "/tf": 100, "/hdagap/markers": 2}
     assert [m.data for m in recording.messages(["/cmd_vel"])] == [_twist(i) for i in range(100)]
     with AnyReader([path]) as reader:
-        xs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
-    assert len(xs) == 200
+        xs = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()]
+    assert len(xs) == 202
+    marker_arrays = [msg for topic, msg in xs if topic == "/hdagap/markers"]
+    # The goal is drawn (ADD = 0), then deleted (DELETE = 2) once it is no longer in the set.
+    assert [[(m.ns, m.id, m.action) for m in a.markers] for a in marker_arrays] == [
+        [("goal", 0, 0)],
+        [("goal", 0, 2)],
+    ]
     decoded = list(read_ros2_messages(path))
     assert [m.ros_msg.linear.x for m in decoded if m.channel.topic == "/cmd_vel"] == list(
         range(100)
     )
+    goal = next(m.ros_msg.markers[0] for m in decoded if m.channel.topic == "/hdagap/markers")
+    assert (goal.ns, goal.type, goal.pose.position.x, goal.pose.position.y) == (
+        "goal", 3, 0.35, 0.95,
+    )  # fmt: skip
 
 
 def test_unclosed_file_loses_at_most_the_open_chunk(tmp_path: Path) -> None:

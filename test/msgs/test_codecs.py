@@ -20,7 +20,6 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan, PointCloud2
-from visualization_msgs.msg import MarkerArray
 
 from hdagap_msgs_py import codecs, wire
 from hdagap_msgs_py.types import (
@@ -247,34 +246,6 @@ def test_sim_times_are_exact_in_nanoseconds(step: int) -> None:
     assert wire.ns_from_s(t_s) == step * 100_000_000
     assert wire.wire_time_s(t_s) == step / 10
     assert wire.wire_time_s(wire.wire_time_s(t_s)) == wire.wire_time_s(t_s)
-
-
-def test_markers_draw_tracks_and_plans() -> None:
-    tracks = random_tracks(2)
-    tracks["cov"] = np.diag([4e-4, 1e-4, 1.0, 1.0])
-    markers = cdr_round_trip(codecs.track_markers(tracks, 10))
-    assert isinstance(markers, MarkerArray)
-    added = [m for m in markers.markers if m.action == m.ADD]
-    assert [m.ns for m in added].count("tracks") == 2
-    ellipse = next(m for m in added if m.ns == "track_covariance")
-    # sigma 2 cm along x and 1 cm along y; two sigmas as diameters: 8 cm and 4 cm.
-    assert math.isclose(ellipse.scale.x, 0.08) and math.isclose(ellipse.scale.y, 0.04)
-    assert math.isclose(abs(ellipse.pose.orientation.z), 0.0, abs_tol=1e-12)
-    assert (ellipse.pose.position.x, ellipse.pose.position.y) == (tracks["x"][0], tracks["y"][0])
-    safe = robust_safe_distances(tracks, UncertaintyParams(), 0.0)
-    chosen = np.zeros((31, 2))
-    gaps = [(np.ones(2), -np.ones(2))]
-    plan = codecs.plan_markers(10, chosen[0], gaps, [chosen], chosen, safe, tracks)
-    assert {m.ns for m in plan.markers} == {"gaps", "candidates", "plan", "safe_distance"}
-
-
-def test_covariance_ellipse_orientation() -> None:
-    c, s = math.cos(0.4), math.sin(0.4)
-    rot = np.array([[c, -s], [s, c]])
-    cov = rot @ np.diag([9e-4, 1e-4]) @ rot.T
-    (a, b), angle = codecs.covariance_ellipse(cov, 1.0)
-    assert math.isclose(a, 0.03) and math.isclose(b, 0.01)
-    assert math.isclose(math.remainder(angle - 0.4, math.pi), 0.0, abs_tol=1e-9)
 
 
 def test_message_types() -> None:

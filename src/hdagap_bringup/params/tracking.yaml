@@ -32,6 +32,5 @@ tracking:
       max_coast_s: 2.0
       max_position_sigma_m: 0.05
       visibility_margin_m: 0.025
-    publish_markers: true
     odom_wait_s: 0.05
     stats_file: ''
