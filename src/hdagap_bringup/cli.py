@@ -5,6 +5,8 @@
 * ``replay RUN.mcap``: play a recording; ``--live-stack`` runs the stack on its sensor inputs.
 * ``bench``: many episodes, in-process (the paper's tables) or ``--graph`` through the processes.
 * ``episode``: one in-process episode (no ROS at all).
+* ``plot RUN.mcap -o run.png``: the episode's picture from its recording (or ``plot a.json ...``:
+  success and collision rates of ``bench`` reports).
 
 Exit codes: 0 success, 1 the episode ended in a collision or timeout, 2 bad configuration (the
 message names the parameter), 3 a node died or did not answer, 130 interrupted.
@@ -166,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--mode", default="full", choices=(*MODES, "all"))
     bench.add_argument("--json", type=Path, help="write the JSON report here")
     bench.add_argument("--markdown", type=Path, help="also write the Markdown table here")
+    bench.add_argument(
+        "--plot",
+        type=Path,
+        metavar="PNG",
+        help="success / collision summary picture (default with --json: beside it, .png)",
+    )
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
     bench.add_argument(
         "--graph",
@@ -190,6 +198,16 @@ def build_parser() -> argparse.ArgumentParser:
     episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
     _add_scenario_args(episode)
     episode.add_argument("--mode", default="full", choices=MODES)
+
+    plot = sub.add_parser("plot", help="picture of a recorded run, or of bench JSON reports")
+    plot.add_argument("inputs", type=Path, nargs="+", help="one RUN.mcap, or bench JSON reports")
+    plot.add_argument("-o", "--output", type=Path, required=True, help="the PNG to write")
+    plot.add_argument(
+        "--snapshot-period",
+        type=float,
+        default=10.0,
+        help="draw the agents every this many seconds of the run (default %(default)s)",
+    )
     return parser
 
 
@@ -510,6 +528,11 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
         write_json(args.json, document)
     if args.markdown:
         args.markdown.write_text(table + "\n")
+    picture = args.plot or (args.json.with_suffix(".png") if args.json else None)
+    if picture is not None:
+        from hdagap_bringup.plot import plot_benchmark
+
+        plot_benchmark([document], picture)
     print(table)
     if args.graph:
         for mode, report in reports.items():
@@ -651,6 +674,30 @@ def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
     return 0 if result.outcome == "success" else 1
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    import json
+
+    from mcap.exceptions import McapError
+
+    from hdagap_bringup.plot import plot_benchmark, plot_run, read_run
+
+    mcaps = [p for p in args.inputs if p.suffix == ".mcap"]
+    try:
+        if mcaps:
+            if len(args.inputs) != 1:
+                raise ValueError("plot one recording at a time (or only bench JSON reports)")
+            if args.snapshot_period <= 0:
+                raise ValueError("--snapshot-period must be > 0")
+            plot_run(read_run(mcaps[0]), args.output, args.snapshot_period)
+        else:
+            plot_benchmark([json.loads(p.read_text()) for p in args.inputs], args.output)
+    except (OSError, ValueError, McapError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    print(f"wrote {args.output}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -662,6 +709,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_robot(args)
         if args.command == "replay":
             return _cmd_replay(args)
+        if args.command == "plot":
+            return _cmd_plot(args)
         try:
             scenario = _scenario_from(args)
         except ValueError as exc:

@@ -73,6 +73,8 @@ def test_mode_all_reports_every_ablation(tmp_path):
     doc = json.loads(path.read_text())
     assert set(doc["modes"]) == {"sgap", "dagap", "dagap_cfs", "full"}
     assert doc["modes"]["sgap"]["counters"].get("safety_modified", 0) == 0  # no SSA outside full
+    # --json also writes the success / collision summary picture beside the report.
+    assert path.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_bad_configuration_exits_2(capsys):
