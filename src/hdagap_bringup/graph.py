@@ -57,6 +57,11 @@ without them after ``lockstep_retry_s`` it publishes the same step again (a mess
 discovery completes under load). The nodes recognise a step they have already handled by its
 stamp and send their answer again instead of handling it twice."""
 
+STATS_TOPIC = "/hdagap/stats"
+"""Every node, every :data:`~hdagap_bringup.node_runtime.STATS_PERIOD_S` (``std_msgs/String``,
+JSON from :func:`~hdagap_bringup.node_runtime.live_statistics`): its compute times and counters
+so far, for the live status line. Not part of the recorded contract."""
+
 Value = bool | int | float | str | list[float] | list[int] | list[str] | None
 FlatParams = dict[str, Value]
 

@@ -6,7 +6,9 @@ work in :meth:`GraphNode.poll`, which :func:`run_node` calls after every batch o
 loop is a plain ``spin_once`` loop on an ``EventsExecutor`` under our own SIGINT / SIGTERM flag
 (rclpy's default signal path races under load): a signal, or a node that sets ``exit_code``,
 ends it; then the node's :meth:`GraphNode.shutdown` runs (e.g. a zero ``/cmd_vel``), its
-statistics are written, and the process exits with the node's code.
+statistics are written, and the process exits with the node's code. While it runs, a summary of
+the statistics goes out on :data:`~hdagap_bringup.graph.STATS_TOPIC` every
+:data:`STATS_PERIOD_S` (wall time) for the orchestrator's status line.
 
 Exit codes: 0 done, 2 bad configuration (naming the parameter), 3 failure at run time.
 """
@@ -23,6 +25,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TypeVar
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
@@ -32,10 +35,19 @@ from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from std_msgs.msg import String
 
-from hdagap_bringup.graph import FlatParams, ParameterError, Value, check_node, integer, number
+from hdagap_bringup.graph import (
+    STATS_TOPIC,
+    FlatParams,
+    ParameterError,
+    Value,
+    check_node,
+    integer,
+    number,
+)
 from hdagap_bringup.ros_types import qos_profile
-from hdagap_msgs_py.topics import TOPICS_BY_NAME, QosSpec
+from hdagap_msgs_py.topics import RELIABLE_QOS, TOPICS_BY_NAME, QosSpec
 
 EXIT_OK = 0
 EXIT_BAD_CONFIG = 2
@@ -43,6 +55,12 @@ EXIT_FAILURE = 3
 
 POLL_PERIOD_S = 0.05
 """Longest wait of one loop turn: bounds the reaction to a signal and to time-outs."""
+
+STATS_PERIOD_S = 1.0
+"""Wall time between two live statistics messages of a node."""
+
+RECENT_SAMPLES = 20
+"""Compute times a live statistics message summarises (the newest)."""
 
 MsgT = TypeVar("MsgT")
 
@@ -80,6 +98,23 @@ def _plain(value: Any) -> Value:
     return value  # type: ignore[no-any-return]
 
 
+def live_statistics(node: str, statistics: dict[str, Any]) -> dict[str, Any]:
+    """A small summary of :meth:`GraphNode.statistics`, cheap to make and to send each second.
+
+    Returns:
+        ``{"node", "timings_ms": {module: {"n", "recent_median"}}, "counters"}``: the number of
+        samples so far and the median of the newest :data:`RECENT_SAMPLES`, ms.
+    """
+    timings = {}
+    for module, samples in statistics.get("timings_s", {}).items():
+        recent = samples[-RECENT_SAMPLES:]
+        timings[module] = {
+            "n": len(samples),
+            "recent_median": round(1e3 * float(np.median(recent)), 4) if recent else None,
+        }
+    return {"node": node, "timings_ms": timings, "counters": dict(statistics.get("counters", {}))}
+
+
 def qos_for(topic: str, spec: QosSpec | None = None) -> QoSProfile:
     """The contract's QoS for a topic (or an explicit spec for a topic outside it)."""
     return qos_profile(spec if spec is not None else TOPICS_BY_NAME[topic].qos)
@@ -110,6 +145,8 @@ class GraphNode(Node):
         check_node(name, self.params)
         self.exit_code: int | None = None
         self.callbacks_run = 0
+        self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
+        self._stats_due = time.monotonic() + STATS_PERIOD_S
 
     def subscribe(
         self,
@@ -153,6 +190,15 @@ class GraphNode(Node):
         """Compute times and counters, written to the ``stats_file`` parameter's path."""
         return {}
 
+    def publish_statistics_if_due(self) -> None:
+        """The live summary of the statistics, once per :data:`STATS_PERIOD_S`."""
+        now = time.monotonic()
+        if now < self._stats_due:
+            return
+        self._stats_due = now + STATS_PERIOD_S
+        summary = live_statistics(self.get_name(), self.statistics())
+        self._stats_pub.publish(String(data=json.dumps(summary)))
+
     def write_statistics(self) -> None:
         path = self.params.get("stats_file")
         if isinstance(path, str) and path:
@@ -194,6 +240,7 @@ def run_node(factory: Callable[[], GraphNode], argv: list[str] | None = None) ->
                 if node.callbacks_run == before:
                     break
             node.poll()
+            node.publish_statistics_if_due()
         return EXIT_OK if node.exit_code is None else node.exit_code
     finally:
         if node is not None:

@@ -32,7 +32,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TextIO
@@ -46,11 +46,14 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float64, String
 
-from hdagap_bringup.graph import NODES, SUBSCRIPTIONS, FlatParams, dump_parameters
+from hdagap_bringup.graph import NODES, STATS_TOPIC, SUBSCRIPTIONS, FlatParams, dump_parameters
 from hdagap_bringup.node_runtime import StopFlag, qos_for
 from hdagap_msgs_py import codecs
-from hdagap_msgs_py.topics import CMD_VEL, ODOM
+from hdagap_msgs_py.topics import CLEARANCE, CMD_VEL, ODOM, RELIABLE_QOS, TRACKS
+from hdagap_msgs_py.types import RobotState
 
 EXIT_OK = 0
 EXIT_EPISODE_FAILED = 1
@@ -329,18 +332,33 @@ def child_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
 
 
 class StatusLine:
-    """One line updated in place on a terminal; a sparse log line otherwise."""
+    """One line updated in place on a terminal (``\\r``, 5 times a second); otherwise (a log
+    file, a pipe) a plain line every ``log_period_s``.
 
-    def __init__(self, stream: TextIO, enabled: bool = True, log_period_s: float = 10.0) -> None:
+    Args:
+        stream: where to write.
+        enabled: ``False`` writes nothing.
+        log_period_s: the period of the log lines when ``stream`` is not a terminal.
+        clock: monotonic time, s (a parameter for tests).
+    """
+
+    def __init__(
+        self,
+        stream: TextIO,
+        enabled: bool = True,
+        log_period_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.stream = stream
         self.enabled = enabled
         self.tty = stream.isatty()
         self.period_s = 0.2 if self.tty else log_period_s
+        self.clock = clock
         self.last = -float("inf")
         self.width = 0
 
     def update(self, text: str, force: bool = False) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if not self.enabled or (not force and now - self.last < self.period_s):
             return
         self.last = now
@@ -359,12 +377,59 @@ class StatusLine:
         self.width = 0
 
 
+def track_clearance_m(robot_xy_m: tuple[float, float], tracks: np.ndarray) -> float | None:
+    """What the robot knows of its clearance: nearest track centre minus the track's radius."""
+    if not len(tracks):
+        return None
+    gaps = np.hypot(tracks["x"] - robot_xy_m[0], tracks["y"] - robot_xy_m[1]) - tracks["radius"]
+    return float(gaps.min())
+
+
+def status_text(
+    label: str,
+    odom: RobotState | None,
+    goal_xy_m: tuple[float, float] | None,
+    clearance: tuple[float, str] | None,
+    node_stats: Mapping[str, Mapping[str, Any]],
+) -> str:
+    """The status line: sim (or robot) time, distance to the goal, clearance, planning time, and
+    the share of control steps whose command SSA modified.
+
+    Args:
+        label: what the run is.
+        odom: the latest odometry.
+        goal_xy_m: the goal, if known.
+        clearance: ``(metres, source)``: ``true`` (the simulator's ground truth, for display
+            only) or ``tracks`` (what the robot knows: nearest track minus its radius).
+        node_stats: per node, its latest :func:`~hdagap_bringup.node_runtime.live_statistics`.
+    """
+    if odom is None:
+        return f"{label} | waiting for {ODOM}"
+    parts = [label, f"t {odom.stamp_s:7.1f} s"]
+    if goal_xy_m is not None:
+        distance = float(np.hypot(odom.x_m - goal_xy_m[0], odom.y_m - goal_xy_m[1]))
+        parts.append(f"to goal {distance:.3f} m")
+    if clearance is not None:
+        parts.append(f"clearance {clearance[0]:+.3f} m ({clearance[1]})")
+    plan_ms = node_stats.get("planner", {}).get("timings_ms", {}).get("plan_total", {})
+    if plan_ms.get("recent_median") is not None:
+        parts.append(f"plan {plan_ms['recent_median']:5.1f} ms")
+    safety = node_stats.get("safety", {})
+    steps = safety.get("timings_ms", {}).get("ssa", {}).get("n", 0)
+    if steps:
+        modified = safety.get("counters", {}).get("ssa_modified", 0)
+        parts.append(f"SSA modified {100 * modified / steps:4.1f} % of {steps} steps")
+    return " | ".join(parts)
+
+
 # --- the orchestrator's own node ------------------------------------------------------------------
 
 
 class Monitor:
-    """The orchestrator's node (``bringup``): watches ``/odom`` and ``/cmd_vel`` for the status
-    line and sends the zero ``/cmd_vel`` at the end. Its own rclpy context, no signal handlers."""
+    """The orchestrator's node (``bringup``): watches ``/odom``, ``/cmd_vel``, the clearance (the
+    simulator's ``/hdagap/clearance``, else from ``/hdagap/tracks``) and the nodes' live statistics
+    for the status line, and sends the zero ``/cmd_vel`` at the end. Its own rclpy context, no
+    signal handlers."""
 
     def __init__(
         self,
@@ -384,8 +449,10 @@ class Monitor:
         self.goal_xy_m = goal_xy_m
         self.events = 0
         self.commands = 0
-        self.odom: Any = None
-        self.odom_times: list[float] = []
+        self.odom: RobotState | None = None
+        self.true_clearance_m: float | None = None
+        self.tracks_msg: PointCloud2 | None = None
+        self.node_stats: dict[str, dict[str, Any]] = {}
         self.playback: Any = None
         self.cmd_topic = remaps.get(CMD_VEL, CMD_VEL)
         self.cmd_pub = self.node.create_publisher(Twist, self.cmd_topic, qos_for(CMD_VEL))
@@ -393,11 +460,30 @@ class Monitor:
             Odometry, remaps.get(ODOM, ODOM), self._on_odom, qos_for(ODOM)
         )
         self.node.create_subscription(Twist, self.cmd_topic, self._on_cmd, qos_for(CMD_VEL))
+        self.node.create_subscription(Float64, CLEARANCE, self._on_clearance, qos_for(CLEARANCE))
+        self.node.create_subscription(PointCloud2, TRACKS, self._on_tracks, qos_for(TRACKS))
+        self.node.create_subscription(
+            String, STATS_TOPIC, self._on_stats, qos_for(STATS_TOPIC, RELIABLE_QOS)
+        )
 
     def _on_odom(self, msg: Odometry) -> None:
         self.events += 1
         self.odom = codecs.decode_odometry(msg)
-        self.odom_times = [*self.odom_times[-49:], time.monotonic()]
+
+    def _on_clearance(self, msg: Float64) -> None:
+        self.events += 1
+        self.true_clearance_m = msg.data
+
+    def _on_tracks(self, msg: PointCloud2) -> None:
+        self.events += 1
+        # Decoded only when needed: the simulator's clearance, when there is one, is better.
+        self.tracks_msg = msg
+
+    def _on_stats(self, msg: String) -> None:
+        self.events += 1
+        with contextlib.suppress(ValueError, KeyError, TypeError):
+            stats = json.loads(msg.data)
+            self.node_stats[str(stats["node"])] = stats
 
     def _on_cmd(self, msg: Twist) -> None:
         self.events += 1
@@ -423,21 +509,19 @@ class Monitor:
                 return False
         return True
 
+    def clearance(self) -> tuple[float, str] | None:
+        """The simulator's true clearance if it publishes one, else the tracks'."""
+        if self.true_clearance_m is not None:
+            return self.true_clearance_m, "true"
+        if self.odom is None or self.tracks_msg is None:
+            return None
+        value = track_clearance_m(
+            (self.odom.x_m, self.odom.y_m), codecs.decode_tracks(self.tracks_msg)
+        )
+        return None if value is None else (value, "tracks")
+
     def status_text(self, label: str) -> str:
-        odom = self.odom
-        if odom is None:
-            return f"{label} | waiting for {ODOM}"
-        parts = [label, f"t {odom.stamp_s:7.1f} s", f"robot ({odom.x_m:+.3f}, {odom.y_m:+.3f}) m"]
-        parts.append(f"{1e3 * odom.speed_mps:4.1f} mm/s")
-        if self.goal_xy_m is not None:
-            distance = float(np.hypot(odom.x_m - self.goal_xy_m[0], odom.y_m - self.goal_xy_m[1]))
-            parts.append(f"to goal {distance:.3f} m")
-        if len(self.odom_times) > 1:
-            span = self.odom_times[-1] - self.odom_times[0]
-            if span > 0:
-                parts.append(f"{(len(self.odom_times) - 1) / span:5.0f} odom/s")
-        parts.append(f"{self.commands} cmd_vel")
-        return " | ".join(parts)
+        return status_text(label, self.odom, self.goal_xy_m, self.clearance(), self.node_stats)
 
     def send_zero_twist(self) -> None:
         """A zero ``/cmd_vel``, a few times over 0.1 s (reliable, but the link may be busy)."""

@@ -20,6 +20,7 @@ SAFE_DISTANCES = "/hdagap/safe_distances"
 PLAN = "/hdagap/plan"
 MARKERS = "/hdagap/markers"
 GROUND_TRUTH = "/hdagap/ground_truth"
+CLEARANCE = "/hdagap/clearance"
 
 FRAME_MAP = "map"
 FRAME_ODOM = "odom"
@@ -67,9 +68,12 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(PLAN, "nav_msgs/msg/Path", RELIABLE_QOS),
     TopicSpec(MARKERS, "visualization_msgs/msg/MarkerArray", RELIABLE_QOS),
     TopicSpec(GROUND_TRUTH, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
+    TopicSpec(CLEARANCE, "std_msgs/msg/Float64", RELIABLE_QOS),
 )
 """Every topic of the graph, all recorded. ``/tf`` is not among them: no tf2_msgs wheel exists,
-so the recorder writes it itself from ``/odom``."""
+so the recorder writes it itself from ``/odom``. :data:`GROUND_TRUTH` and :data:`CLEARANCE` (the
+true robot-agent clearance over each step, m: centre distance minus the collision distance) are
+the simulator's, for evaluation and display only."""
 
 TOPICS_BY_NAME = {t.name: t for t in TOPICS}
 

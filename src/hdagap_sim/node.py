@@ -1,7 +1,8 @@
 """Simulator node: the crowd world as a robot's sensors, driven by ``/cmd_vel``.
 
-Each step publishes ``/clock``, ``/odom``, ``/scan`` (sensor QoS) and ``/hdagap/ground_truth`` at
-the step's time; ``/goal_pose`` is latched once. The world then advances one ``dt`` with the
+Each step publishes ``/clock``, ``/odom``, ``/scan`` (sensor QoS), ``/hdagap/ground_truth`` at
+the step's time and ``/hdagap/clearance`` (the true clearance over the step that led there);
+``/goal_pose`` is latched once. The world then advances one ``dt`` with the
 command it has:
 
 * real time (``real_time_factor`` f): a step every ``dt / f`` wall seconds with the latest
@@ -31,6 +32,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan, PointCloud2
+from std_msgs.msg import Float64
 
 from hdagap_bringup.graph import (
     PLANNER_DONE_TOPIC,
@@ -42,6 +44,7 @@ from hdagap_bringup.graph import (
 from hdagap_bringup.node_runtime import EXIT_FAILURE, EXIT_OK, GraphNode, run_node
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.topics import (
+    CLEARANCE,
     CLOCK,
     CMD_VEL,
     GOAL_POSE,
@@ -74,6 +77,9 @@ class SimNode(GraphNode):
         self.odom_pub = self.publisher(Odometry, ODOM)
         self.scan_pub = self.publisher(LaserScan, SCAN)
         self.goal_pub = self.publisher(PoseStamped, GOAL_POSE)
+        self.clearance_pub = (
+            self.publisher(Float64, CLEARANCE) if p["publish_ground_truth"] else None
+        )
         self.truth_pub = (
             self.publisher(PointCloud2, GROUND_TRUTH) if p["publish_ground_truth"] else None
         )
@@ -240,6 +246,8 @@ class SimNode(GraphNode):
         self.scan_pub.publish(scan)
         if truth is not None and self.truth_pub is not None:
             self.truth_pub.publish(truth)
+        if self.clearance_pub is not None:
+            self.clearance_pub.publish(Float64(data=self.world.clearance_m))
 
     def fail(self, reason: str) -> None:
         self.get_logger().error(reason)

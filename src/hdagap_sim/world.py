@@ -48,6 +48,7 @@ class CrowdWorld:
         min_clearance_m: smallest robot-to-agent-centre distance so far (including within steps)
             minus ``scenario.collision_distance_m``; negative after a collision, ``inf`` with no
             agents.
+        clearance_m: the same over the last step only (at the start: the initial clearance).
     """
 
     def __init__(self, scenario: Scenario, seed: int) -> None:
@@ -87,6 +88,7 @@ class CrowdWorld:
             if len(initial_distances_m)
             else float("inf")
         )
+        self.clearance_m = self.min_clearance_m
 
     @property
     def time_s(self) -> float:
@@ -149,8 +151,10 @@ class CrowdWorld:
         )
         self.agent_xy_m = self.agent_xy_m + agent_step_m
 
+        self.clearance_m = float("inf")
         if len(closest_sq_m2):
             step_clearance_m = float(np.sqrt(closest_sq_m2.min())) - sc.collision_distance_m
+            self.clearance_m = step_clearance_m
             self.min_clearance_m = min(self.min_clearance_m, step_clearance_m)
             if step_clearance_m < 0.0:
                 # The colliding agents are left in place (no respawn) so the final ground truth

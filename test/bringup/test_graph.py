@@ -233,7 +233,7 @@ def test_lockstep_episode_reaches_the_goal_and_records_every_topic(
     assert set(counts) == {t.name for t in TOPICS} | {"/tf"}
     # A repeated step is published (and answered, and recorded) again.
     per_step = steps + repeats
-    for topic in ("/scan", "/odom", "/clock", "/tf", "/hdagap/ground_truth"):
+    for topic in ("/scan", "/odom", "/clock", "/tf", "/hdagap/ground_truth", "/hdagap/clearance"):
         assert steps <= counts[topic] <= per_step, topic
     # Tracking answers every copy of a repeated scan it receives, uncertainty every copy of the
     # tracks; under load these copies outnumber the simulator's repeats (seen once: 579

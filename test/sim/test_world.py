@@ -178,8 +178,11 @@ def test_near_pass_is_not_a_collision_and_sets_min_clearance() -> None:
     assert world.step(STOP) == "running"
     assert world.min_clearance_m == pytest.approx(0.08 - world.scenario.collision_distance_m)
     # Moving away does not raise the running minimum.
+    assert world.clearance_m == pytest.approx(0.03)
     world.step(STOP)
     assert world.min_clearance_m == pytest.approx(0.03)
+    # The clearance of the step alone grows as the agent goes.
+    assert world.clearance_m == pytest.approx(math.hypot(0.5, 0.08) - 0.05)
 
 
 def test_min_clearance_starts_at_initial_distance() -> None:
