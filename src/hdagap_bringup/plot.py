@@ -268,9 +268,9 @@ def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
         ax.text(xi - 0.2, s + 1, f"{s:.0f}", ha="center", fontsize=8)
         ax.text(xi + 0.2, c + 1, f"{c:.0f}", ha="center", fontsize=8)
     ax.set_xticks(x, [g[0] for g in groups], fontsize=8)
-    ax.set_ylim(0, 110)
+    ax.set_ylim(0, 125)  # room for the legend above the 100 % bars
     ax.set_ylabel("% of episodes")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", ncols=2)
     fig.tight_layout()
     output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=DPI)
