@@ -331,15 +331,21 @@ def child_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
 # --- live status ---------------------------------------------------------------------------------
 
 
+def _terminal_columns() -> int:
+    return shutil.get_terminal_size().columns
+
+
 class StatusLine:
-    """One line updated in place on a terminal (``\\r``, 5 times a second); otherwise (a log
-    file, a pipe) a plain line every ``log_period_s``.
+    """One line updated in place on a terminal (``\\r``, 5 times a second, cut to the terminal's
+    width: a wrapped line could not be rewritten); otherwise (a log file, a pipe) a plain line
+    every ``log_period_s``.
 
     Args:
         stream: where to write.
         enabled: ``False`` writes nothing.
         log_period_s: the period of the log lines when ``stream`` is not a terminal.
         clock: monotonic time, s (a parameter for tests).
+        columns: the terminal's width (a parameter for tests).
     """
 
     def __init__(
@@ -348,12 +354,14 @@ class StatusLine:
         enabled: bool = True,
         log_period_s: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
+        columns: Callable[[], int] = _terminal_columns,
     ) -> None:
         self.stream = stream
         self.enabled = enabled
         self.tty = stream.isatty()
         self.period_s = 0.2 if self.tty else log_period_s
         self.clock = clock
+        self.columns = columns
         self.last = -float("inf")
         self.width = 0
 
@@ -363,6 +371,7 @@ class StatusLine:
             return
         self.last = now
         if self.tty:
+            text = text[: max(self.columns() - 1, 1)]
             pad = max(self.width - len(text), 0)
             self.stream.write("\r" + text + " " * pad)
             self.width = len(text)

@@ -48,6 +48,13 @@ def test_a_terminal_line_is_rewritten_in_place() -> None:
     assert tty.getvalue() == "\ra longer first text" + "\rshort" + " " * 14 + "\n"
 
 
+def test_a_terminal_line_is_cut_to_the_terminal_width() -> None:
+    tty = Terminal()
+    status = StatusLine(tty, columns=lambda: 10)
+    status.update("0123456789abcdef")
+    assert tty.getvalue() == "\r012345678"  # one column free: no wrap at the margin
+
+
 def test_disabled_status_writes_nothing() -> None:
     log = io.StringIO()
     status = StatusLine(log, enabled=False)
