@@ -73,11 +73,17 @@ def test_mode_all_reports_every_ablation(tmp_path):
     doc = json.loads(path.read_text())
     assert set(doc["modes"]) == {"sgap", "dagap", "dagap_cfs", "full"}
     assert doc["modes"]["sgap"]["counters"].get("safety_modified", 0) == 0  # no SSA outside full
-    # --json also writes the success / collision summary picture beside the report.
-    assert path.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_bad_configuration_exits_2(capsys):
     assert main(["bench", "--scenario", "nope", "--episodes", "1"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
     assert main(["bench", "--agents", "-3", "--episodes", "1"]) == 2
+
+
+def test_json_report_comes_with_its_picture(tmp_path):
+    args = ["bench", "--agents", "3", "--episodes", "1", "--seed", "2", "--no-progress"]
+    assert main([*args, "--json", str(tmp_path / "r.json")]) == 0
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # beside the JSON
+    assert main([*args, "--plot", str(tmp_path / "elsewhere.png")]) == 0
+    assert (tmp_path / "elsewhere.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
