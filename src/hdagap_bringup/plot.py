@@ -1,8 +1,8 @@
 """Pictures of runs and benchmarks (matplotlib's object API: Agg rendering, no display, no pyplot).
 
 * :func:`plot_run`: an episode from its MCAP alone, like the paper's figure 5: the agents drawn
-  every ``snapshot_period_s``, dark at the start and lighter over time, the robot's path, its
-  start, the goal, and contacts marked.
+  every ``snapshot_period_s`` and at the end, dark at the start and lighter over time, the
+  robot's path, its start, the goal, and contacts marked.
 * :func:`plot_benchmark`: success and collision rates per mode and scenario from ``bench`` JSON
   reports.
 
@@ -163,8 +163,10 @@ def plot_run(
     # Darkest at the start; the light end of the map is cut so late agents stay visible.
     norm = matplotlib.colors.Normalize(vmin=0.0, vmax=max(t_end, 1e-9) / 0.8)
     next_t, centers, sizes, colors, snapshot_t = -math.inf, [], [], [], []
-    for t_s, agents in zip(trace.truth_t_s, trace.truth, strict=True):
-        if t_s + 1e-9 < next_t or not len(agents):
+    last = len(trace.truth) - 1
+    for k, (t_s, agents) in enumerate(zip(trace.truth_t_s, trace.truth, strict=True)):
+        # The last step too: the crowd as the run ended (what the robot hit, if it did).
+        if (t_s + 1e-9 < next_t and k != last) or not len(agents):
             continue
         next_t = t_s + snapshot_period_s
         snapshot_t.append(t_s)
