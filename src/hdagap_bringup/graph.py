@@ -57,6 +57,11 @@ without them after ``lockstep_retry_s`` it publishes the same step again (a mess
 discovery completes under load). The nodes recognise a step they have already handled by its
 stamp and send their answer again instead of handling it twice."""
 
+STATS_TOPIC = "/hdagap/stats"
+"""Every node, every :data:`~hdagap_bringup.node_runtime.STATS_PERIOD_S` (``std_msgs/String``,
+JSON from :func:`~hdagap_bringup.node_runtime.live_statistics`): its compute times and counters
+so far, for the live status line. Not part of the recorded contract."""
+
 Value = bool | int | float | str | list[float] | list[int] | list[str] | None
 FlatParams = dict[str, Value]
 
@@ -252,7 +257,7 @@ GOAL_PARAMS: FlatParams = {"goal_source": "topic", "goal_x_m": 0.0, "goal_y_m": 
 """``goal_source``: ``topic`` (``/goal_pose``, latched) or ``parameter`` (``goal_x_m``,
 ``goal_y_m`` in ``odom``; a later ``/goal_pose`` still replaces it)."""
 
-TRACKING_RUNTIME: FlatParams = {"publish_markers": True, "odom_wait_s": 0.05, "stats_file": ""}
+TRACKING_RUNTIME: FlatParams = {"odom_wait_s": 0.05, "stats_file": ""}
 UNCERTAINTY_RUNTIME: FlatParams = {"stats_file": ""}
 PLANNER_RUNTIME: FlatParams = {
     "lockstep": False,
