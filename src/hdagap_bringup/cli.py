@@ -13,6 +13,8 @@ message names the parameter), 3 a node died or did not answer, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 import tempfile
 import uuid
@@ -32,6 +34,7 @@ from hdagap_bringup.bench import (
     write_json,
 )
 from hdagap_bringup.graph import (
+    NODES,
     STACK_NODES,
     FlatParams,
     ParameterError,
@@ -47,6 +50,7 @@ from hdagap_bringup.graph import (
     uncertainty_params,
 )
 from hdagap_bringup.stack import StackParams
+from hdagap_msgs_py.validation import InvalidParametersError
 from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import SCENARIOS, Scenario, get_scenario
 
@@ -88,17 +92,118 @@ def _add_graph_args(p: argparse.ArgumentParser, *, record_default: str) -> None:
     p.add_argument("--no-status", action="store_true", help="no live status line")
 
 
+SCENARIO_FLAGS = {
+    "n_agents": "--agents",
+    "range_noise_sigma_m": "--noise",
+    "speed_min_mps": "--speed-min",
+    "speed_max_mps": "--speed-max",
+    "sensor_range_m": "--sensor-range",
+    "n_beams": "--beams",
+    "robot_model": "--robot-model",
+}
+"""Scenario fields the command line sets: a bad value is reported under its flag."""
+
+MAX_DOMAIN_ID = 232
+"""The largest ROS_DOMAIN_ID (Fast DDS port arithmetic; ROS 2 documents 0-232 on Linux)."""
+
+
 def _scenario_from(args: argparse.Namespace) -> Scenario:
-    return get_scenario(
-        args.scenario,
-        n_agents=args.agents,
-        range_noise_sigma_m=args.noise,
-        speed_min_mps=args.speed_min,
-        speed_max_mps=args.speed_max,
-        sensor_range_m=args.sensor_range,
-        n_beams=args.beams,
-        robot_model=args.robot_model,
+    """The scenario of the command line.
+
+    Raises:
+        ParameterError: an unknown scenario, or a flag's value out of range (naming the flag).
+    """
+    if args.seed < 0:
+        raise ParameterError("bringup", "--seed", f"must be >= 0, got {args.seed}")
+    overrides = {
+        "n_agents": args.agents,
+        "range_noise_sigma_m": args.noise,
+        "speed_min_mps": args.speed_min,
+        "speed_max_mps": args.speed_max,
+        "sensor_range_m": args.sensor_range,
+        "n_beams": args.beams,
+        "robot_model": args.robot_model,
+    }
+    if args.scenario not in SCENARIOS:
+        raise ParameterError(
+            "bringup",
+            "--scenario",
+            f"unknown scenario {args.scenario!r}; known: {', '.join(sorted(SCENARIOS))}",
+        )
+    try:
+        return get_scenario(args.scenario, **overrides)
+    except InvalidParametersError as err:
+        # The first problem of a flag given (--speed-max below the preset's minimum speed shows
+        # up as speed_min_mps first); the scenario's own field otherwise.
+        given = [(f, p) for f, p in err.problems.items() if overrides.get(f) is not None]
+        field, problem = (given or list(err.problems.items()))[0]
+        flag = SCENARIO_FLAGS[field] if given else f"--scenario ({field})"
+        raise ParameterError("bringup", flag, problem) from None
+
+
+def _positive(flag: str, value: float) -> float:
+    """A flag's value that must be finite and > 0 (rates).
+
+    Raises:
+        ParameterError: naming the flag.
+    """
+    if not (math.isfinite(value) and value > 0):
+        raise ParameterError("bringup", flag, f"must be finite and > 0, got {value}")
+    return value
+
+
+def _check_domain_id(args: argparse.Namespace) -> None:
+    """``--domain-id`` (or an inherited ``ROS_DOMAIN_ID``) within 0..232.
+
+    Raises:
+        ParameterError: naming the flag or the environment variable.
+    """
+    if args.domain_id is not None:
+        if not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+            raise ParameterError(
+                "bringup", "--domain-id", f"must be in 0..{MAX_DOMAIN_ID}, got {args.domain_id}"
+            )
+        return
+    inherited = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if inherited and not (inherited.isdigit() and int(inherited) <= MAX_DOMAIN_ID):
+        raise ParameterError(
+            "bringup",
+            "ROS_DOMAIN_ID",
+            f"must be an integer in 0..{MAX_DOMAIN_ID}, got {inherited!r}",
+        )
+
+
+def _robot_remaps(args: argparse.Namespace) -> dict[str, str]:
+    """The robot's topics as remappings of the graph's: valid ROS names, distinct, and none of
+    the graph's other topics.
+
+    Raises:
+        ParameterError: naming the flag.
+    """
+    from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+
+    from hdagap_msgs_py.topics import CMD_VEL, ODOM, SCAN, TOPICS_BY_NAME
+
+    flags = (
+        ("--scan-topic", SCAN, args.scan_topic),
+        ("--odom-topic", ODOM, args.odom_topic),
+        ("--cmd-vel-topic", CMD_VEL, args.cmd_vel_topic),
     )
+    resolved: dict[str, str] = {}
+    for flag, source, target in flags:
+        try:
+            name = expand_topic_name(target, "bringup", "/")
+            validate_full_topic_name(name)
+        except Exception as err:  # rclpy's name exceptions share no narrower base class
+            reason = str(err).splitlines()[0].split(", at /")[0] or type(err).__name__
+            raise ParameterError(
+                "bringup", flag, f"{target!r} is not a topic name: {reason}"
+            ) from None
+        if name in resolved.values() or (name in TOPICS_BY_NAME and name != source):
+            raise ParameterError("bringup", flag, f"{target!r} is another topic of the graph")
+        resolved[source] = name
+    return {source: target for source, target in resolved.items() if source != target}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -208,24 +313,44 @@ def resolve_parameters(
     """Every node's parameters: defaults for the scenario, then the user's files, then what the
     command line fixes (``runtime``), all checked.
 
+    A file's section for a node this run does not start is checked all the same (the file may
+    be meant for a run that does), and so are the checks across nodes.
+
     Raises:
-        ParameterError: naming the parameter (or the parameter file) at fault.
+        ParameterError: naming the parameter at fault and the parameter file that set it.
     """
-    base = {n: node_parameters(scenario, stack, n) for n in nodes}
+    documents = [(path, load_parameters(path)) for path in user_files]
+    sections = {node for _, document in documents for node in document if node in NODES}
+    checked = [*nodes, *(n for n in NODES if n in sections and n not in nodes and n != "recorder")]
+    merged = {n: node_parameters(scenario, stack, n) for n in checked}
     for name in nodes:
         if name != "sim" and sim_time:
-            base[name]["use_sim_time"] = True
-    merged = merge_parameters(base, [load_parameters(f) for f in user_files])
+            merged[name]["use_sim_time"] = True
+    origin: dict[tuple[str, str], Path] = {}
+    for path, document in documents:
+        try:
+            merged = merge_parameters(merged, [document])
+        except ParameterError as err:
+            raise err.with_source(path) from None
+        for node, values in document.items():
+            for target in merged if node == "*" else [node]:
+                origin.update({(target, name): path for name in values})
     for name, values in (runtime or {}).items():
         if name in merged:
             merged[name].update(values)
-    for name, flat in merged.items():
-        check_node(name, flat)
-    sim, planner = merged.get("sim"), merged.get("planner")
-    if sim and planner and sim["scenario.dt_s"] != planner["planner.dt_s"]:
-        raise ParameterError("planner", "planner.dt_s", "must equal the simulator's scenario.dt_s")
-    check_graph(merged, lockstep=bool(merged.get("sim", {}).get("lockstep", False)))
-    return merged
+    try:
+        for name, flat in merged.items():
+            check_node(name, flat)
+        sim, planner = merged.get("sim"), merged.get("planner")
+        if sim and planner and sim["scenario.dt_s"] != planner["planner.dt_s"]:
+            raise ParameterError(
+                "planner", "planner.dt_s", "must equal the simulator's scenario.dt_s"
+            )
+        check_graph(merged, lockstep=bool(merged.get("sim", {}).get("lockstep", False)))
+    except ParameterError as err:
+        source = origin.get((err.node, err.name))
+        raise (err.with_source(source) if source else err) from None
+    return {n: merged[n] for n in nodes}
 
 
 def _select_nodes(spec: str | None, available: Sequence[str]) -> tuple[str, ...]:
@@ -318,8 +443,8 @@ def _cmd_run(args: argparse.Namespace, scenario: Scenario) -> int:
     nodes = _select_nodes(args.nodes, graph)
     if args.no_record:
         nodes = tuple(n for n in nodes if n != "recorder")
-    if not args.lockstep and not args.rate > 0:
-        raise ParameterError("sim", "--rate", f"must be > 0, got {args.rate}")
+    if not args.lockstep:
+        _positive("--rate", args.rate)
     run_dir, record, keep = _run_dir(args, recording="recorder" in nodes)
     if record is None:
         nodes = tuple(n for n in nodes if n != "recorder")
@@ -372,11 +497,14 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from hdagap_bringup import orchestrator
 
     nodes = _select_nodes(args.nodes, (*STACK_NODES, "recorder"))
+    remaps = _robot_remaps(args)
     run_dir, record, keep = _run_dir(args, recording="recorder" in nodes and not args.no_record)
     if record is None:
         nodes = tuple(n for n in nodes if n != "recorder")
     scenario = get_scenario("paper-20")
     runtime = _runtime_files(run_dir)
+    if args.goal is not None and not all(math.isfinite(v) for v in args.goal):
+        raise ParameterError("bringup", "--goal", f"must be finite, got {args.goal}")
     if args.goal is not None:
         for name in ("planner", "safety"):
             runtime.setdefault(name, {}).update(
@@ -390,15 +518,6 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         user_files=args.params,
         runtime=runtime,
     )
-    remaps = {
-        source: target
-        for source, target in (
-            ("/scan", args.scan_topic),
-            ("/odom", args.odom_topic),
-            ("/cmd_vel", args.cmd_vel_topic),
-        )
-        if source != target
-    }
     plan = orchestrator.RunPlan(
         mode="robot",
         params=params,
@@ -423,13 +542,21 @@ def _cmd_robot(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    from mcap.exceptions import McapError
+
     from hdagap_bringup import orchestrator
+    from hdagap_bringup.mcap_io import Recording
     from hdagap_msgs_py.topics import SENSOR_INPUTS
 
     if not args.recording.is_file():
         raise ParameterError("bringup", "recording", f"no such file {args.recording}")
-    if not args.rate > 0:
-        raise ParameterError("bringup", "--rate", f"must be > 0, got {args.rate}")
+    _positive("--rate", args.rate)
+    try:
+        recorded = Recording(args.recording).topics
+    except (McapError, OSError) as err:
+        raise ParameterError(
+            "bringup", "recording", f"cannot read {args.recording}: {err}"
+        ) from None
     nodes: tuple[str, ...] = ()
     params: dict[str, FlatParams] = {}
     record = None
@@ -447,7 +574,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             user_files=args.params,
             runtime=_runtime_files(run_dir),
         )
-    topics = _replay_topics(args.recording, SENSOR_INPUTS) if args.live_stack else None
+    topics = tuple(t for t in SENSOR_INPUTS if t in recorded) if args.live_stack else None
     plan = orchestrator.RunPlan(
         mode="replay",
         params=params,
@@ -473,17 +600,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
-def _replay_topics(path: Path, wanted: Sequence[str]) -> tuple[str, ...]:
-    from hdagap_bringup.mcap_io import Recording
-
-    recorded = Recording(path).topics
-    return tuple(t for t in wanted if t in recorded)
-
-
 def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) -> int:
-    if args.episodes < 1 or args.workers < 1:
-        print("error: --episodes and --workers must be >= 1", file=sys.stderr)
-        return EXIT_BAD_CONFIG
+    for flag, value in (("--episodes", args.episodes), ("--workers", args.workers)):
+        if value < 1:
+            raise ParameterError("bringup", flag, f"must be >= 1, got {value}")
+    if args.graph and args.rate is not None:
+        _positive("--rate", args.rate)
     modes = MODES if args.mode == "all" else (args.mode,)
     if args.graph:
         reports = {}
@@ -531,7 +653,8 @@ def bench_stack_params(scenario: Scenario, mode: str, files: Sequence[Path]) -> 
     base = StackParams.for_scenario(scenario, mode)
     if not files:
         return base
-    merged = resolve_parameters(scenario, base, STACK_NODES, sim_time=False, user_files=files)
+    nodes = ("sim", *STACK_NODES)
+    merged = resolve_parameters(scenario, base, nodes, sim_time=False, user_files=files)
     detector, tracker = tracking_params(merged["tracking"])
     planner, schedule = planner_params(merged["planner"])
     _, reference, ssa = safety_params(merged["safety"])
@@ -546,14 +669,28 @@ def bench_stack_params(scenario: Scenario, mode: str, files: Sequence[Path]) -> 
         ssa=ssa,
         goal_tolerance_m=number(merged["safety"], "goal_tolerance_m", "safety"),
     )
+
+    def source(node: str, name: str) -> Path | None:
+        return next((f for f in files if name in load_parameters(f).get(node, {})), None)
+
     if planner.mode != mode:
-        raise ParameterError("planner", "planner.mode", "the benchmark sets it with --mode")
-    for node in STACK_NODES:
+        raise ParameterError(
+            "planner",
+            "planner.mode",
+            "the benchmark sets it with --mode",
+            source("planner", "planner.mode"),
+        )
+    for node in nodes:
         applied = node_parameters(scenario, stack, node)
         for name, value in merged[node].items():
             if name in applied and applied[name] != value:
+                why = (
+                    "the in-process benchmark takes the scenario from --scenario and its flags"
+                    if node == "sim"
+                    else "the in-process benchmark cannot apply it"
+                )
                 raise ParameterError(
-                    node, name, "the in-process benchmark cannot apply it (see --help; or --graph)"
+                    node, name, f"{why} (see --help; or --graph)", source(node, name)
                 )
     return stack
 
@@ -567,8 +704,6 @@ def _graph_benchmark(
     from hdagap_bringup import orchestrator
     from hdagap_bringup.episode import episode_seed
 
-    if args.rate is not None and not args.rate > 0:
-        raise ParameterError("sim", "--rate", f"must be > 0, got {args.rate}")
     lockstep = args.rate is None
     episodes: list[dict[str, Any]] = []
     timings: dict[str, list[float]] = {}
@@ -658,14 +793,13 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["run", *argv]
     args = parser.parse_args(argv)
     try:
+        if args.command in ("run", "robot", "replay"):
+            _check_domain_id(args)
         if args.command == "robot":
             return _cmd_robot(args)
         if args.command == "replay":
             return _cmd_replay(args)
-        try:
-            scenario = _scenario_from(args)
-        except ValueError as exc:
-            raise ParameterError("sim", "scenario", str(exc)) from None
+        scenario = _scenario_from(args)
         if args.command == "bench":
             return _cmd_bench(args, scenario, argv)
         if args.command == "episode":

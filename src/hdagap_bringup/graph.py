@@ -32,6 +32,7 @@ from hdagap_msgs_py.topics import (
     TOPICS,
     TRACKS,
 )
+from hdagap_msgs_py.validation import InvalidParametersError
 from hdagap_planner.planner import PlannerParams
 from hdagap_planner.schedule import ScheduleParams
 from hdagap_safety.reference import ReferenceParams
@@ -113,14 +114,29 @@ class ParameterError(ValueError):
     """A parameter is unknown, of the wrong type, or out of range.
 
     Attributes:
-        node: the node it belongs to.
-        name: the parameter (or the group, ``ssa.*``) at fault.
+        node: the node it belongs to (``bringup`` for the command line and parameter files).
+        name: the parameter (or command-line flag) at fault; ``*`` for the node as a whole.
+        problem: what is wrong with it.
+        source: the parameter file that set it, if one did.
     """
 
-    def __init__(self, node: str, name: str, problem: str) -> None:
-        super().__init__(f"parameter {name!r} of node {node!r}: {problem}")
+    def __init__(self, node: str, name: str, problem: str, source: Path | None = None) -> None:
+        where = f" (in {source})" if source is not None else ""
+        if node == "bringup":  # a command-line flag, or a parameter file as a whole
+            what = name
+        elif name == "*":
+            what = f"node {node!r}"
+        else:
+            what = f"parameter {name!r} of node {node!r}"
+        super().__init__(f"{what}{where}: {problem}")
         self.node = node
         self.name = name
+        self.problem = problem
+        self.source = source
+
+    def with_source(self, source: Path) -> ParameterError:
+        """The same error, saying which parameter file it comes from."""
+        return ParameterError(self.node, self.name, self.problem, source)
 
 
 # --- dataclasses <-> flat parameters ----------------------------------------------------------
@@ -158,8 +174,18 @@ def rebuild(default: Any, flat: Mapping[str, Value], node: str, prefix: str = ""
             changes[f.name] = tuple(value) if isinstance(value, list) else value
     try:
         return dataclasses.replace(default, **changes)
+    except InvalidParametersError as err:
+        raise invalid_parameter(node, err, prefix) from None
     except (ValueError, TypeError) as err:
         raise ParameterError(node, f"{prefix}*" if prefix else "*", str(err)) from None
+
+
+def invalid_parameter(node: str, err: InvalidParametersError, prefix: str = "") -> ParameterError:
+    """A dataclass' range error as the error of its first bad parameter (the others listed)."""
+    (first, problem), *others = err.problems.items()
+    if others:
+        problem += "; also " + "; ".join(f"{prefix}{name} {p}" for name, p in others)
+    return ParameterError(node, f"{prefix}{first}", problem)
 
 
 def coerce(node: str, name: str, value: Any, default: Value) -> Value:
@@ -356,9 +382,12 @@ def safety_params(
             number(flat, "robot.accel_max_mps2", "safety"),
             number(flat, "robot.yaw_rate_max_radps", "safety"),
         )
+    except InvalidParametersError as err:
+        raise invalid_parameter("safety", err, "robot.") from None
+    try:
         model = make_robot_model(str(flat["robot.robot_model"]), limits)
     except (ValueError, KeyError) as err:
-        raise ParameterError("safety", "robot.*", str(err)) from None
+        raise ParameterError("safety", "robot.robot_model", str(err)) from None
     return (
         model,
         rebuild(d.reference, flat, "safety", "reference."),
@@ -386,12 +415,19 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
         ParameterError: naming the first parameter (or group) that does not work.
     """
     for name, value in flat.items():
-        if isinstance(value, float) and not math.isfinite(value) and name != "real_time_factor":
+        values = value if isinstance(value, list) else [value]
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
             raise ParameterError(node, name, f"must be finite, got {value}")
     if node == "sim":
         scenario_of(flat)
-        if number(flat, "real_time_factor", node) <= 0:
-            raise ParameterError(node, "real_time_factor", "must be > 0")
+        for name in ("real_time_factor", "startup_timeout_s", "lockstep_retry_s"):
+            if number(flat, name, node) <= 0:
+                raise ParameterError(node, name, f"must be > 0, got {flat[name]}")
+        for name in ("settle_s", "lockstep_timeout_s", "cmd_timeout_s"):
+            if number(flat, name, node) < 0:
+                raise ParameterError(node, name, f"must be >= 0, got {flat[name]}")
+        if integer(flat, "seed", node) < 0:
+            raise ParameterError(node, "seed", f"must be >= 0, got {flat['seed']}")
     elif node == "tracking":
         tracking_params(flat)
     elif node == "uncertainty":
@@ -402,8 +438,11 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
     elif node == "safety":
         safety_params(flat)
         goal_of(flat, node)
-        if number(flat, "control_period_s", node) <= 0:
-            raise ParameterError(node, "control_period_s", "must be > 0")
+        for name in ("control_period_s", "input_timeout_s", "goal_tolerance_m"):
+            if number(flat, name, node) <= 0:
+                raise ParameterError(node, name, f"must be > 0, got {flat[name]}")
+    if "odom_wait_s" in flat and number(flat, "odom_wait_s", node) < 0:
+        raise ParameterError(node, "odom_wait_s", f"must be >= 0, got {flat['odom_wait_s']}")
 
 
 def check_graph(params: Mapping[str, Mapping[str, Value]], lockstep: bool) -> None:
@@ -511,8 +550,16 @@ def load_parameters(path: Path) -> dict[str, dict[str, Any]]:
             raise ParameterError(
                 "bringup", "--params", f"{path}: section {key!r} has no 'ros__parameters'"
             )
+        values = section["ros__parameters"] or {}
+        if not isinstance(values, dict):
+            raise ParameterError(
+                "bringup",
+                "--params",
+                f"{path}: 'ros__parameters' of {key!r} must map parameter names to values, "
+                f"got {values!r}",
+            )
         node = "*" if key == "/**" else str(key).lstrip("/")
-        out.setdefault(node, {}).update(_unnest(section["ros__parameters"] or {}))
+        out.setdefault(node, {}).update(_unnest(values))
     return out
 
 
@@ -539,6 +586,8 @@ def merge_parameters(
                     continue  # a node this run does not start
                 for name, value in values.items():
                     if name in ROS_BUILTIN_PARAMETERS:
+                        if not isinstance(value, bool):
+                            raise ParameterError(target, name, f"expected bool, got {value!r}")
                         merged[target][name] = value
                         continue
                     defaults = merged[target]

@@ -34,6 +34,7 @@ from hdagap_msgs_py.types import (
     VelocityCommand,
     empty_tracks,
 )
+from hdagap_msgs_py.validation import POSITIVE, one_of, require
 from hdagap_msgs_py.wire import wire_plan, wire_scan, wire_state
 from hdagap_planner.planner import MODES, HDAGapPlanner, PlannerParams, PlanResult
 from hdagap_planner.schedule import PlanningSchedule, ScheduleParams, predicted_start
@@ -63,8 +64,7 @@ class StackParams:
     goal_tolerance_m: float = 0.02
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode {self.mode!r} is not one of {', '.join(MODES)}")
+        require(self, "stack", mode=one_of(*MODES), goal_tolerance_m=POSITIVE)
 
     @property
     def uses_ssa(self) -> bool:

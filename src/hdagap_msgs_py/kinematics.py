@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState, VelocityCommand
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, require
 
 
 @dataclass(frozen=True)
@@ -38,8 +39,13 @@ class RobotLimits:
     yaw_rate_max_radps: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.v_max_mps <= 0 or self.accel_max_mps2 <= 0 or self.yaw_rate_max_radps < 0:
-            raise ValueError(f"robot limits must be positive, got {self}")
+        require(
+            self,
+            "robot limits",
+            v_max_mps=POSITIVE,
+            accel_max_mps2=POSITIVE,
+            yaw_rate_max_radps=NON_NEGATIVE,
+        )
 
 
 class RobotModel(Protocol):

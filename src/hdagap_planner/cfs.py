@@ -30,6 +30,7 @@ import osqp
 import scipy.sparse as sp
 
 from hdagap_msgs_py.types import FloatArray
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, Bound, at_least, require
 
 IntArray = npt.NDArray[np.intp]
 
@@ -56,6 +57,18 @@ class CFSParams:
     constraint_range_m: float = 0.1
     slack_weight: float = 1.0e2
     slack_linear_weight: float = 1.0e3
+
+    def __post_init__(self) -> None:
+        require(
+            self,
+            "CFS",
+            iterations=at_least(1),
+            reach_m=POSITIVE,
+            reach_fraction=Bound("in (0, 1]", lambda v: 0 < v <= 1),
+            constraint_range_m=NON_NEGATIVE,
+            slack_weight=POSITIVE,
+            slack_linear_weight=NON_NEGATIVE,
+        )
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, at_least, require
 from hdagap_planner.gaps import Gap, GapParams, detect_gaps
 
 
@@ -40,6 +41,16 @@ class DAGapParams:
     repulsion_range_m: float = 0.04
     repulsion_gain: float = 1.5
     max_trajectories: int = 12
+
+    def __post_init__(self) -> None:
+        require(
+            self,
+            "DAGap",
+            step_m=POSITIVE,
+            repulsion_range_m=NON_NEGATIVE,
+            repulsion_gain=NON_NEGATIVE,
+            max_trajectories=at_least(1),
+        )
 
 
 @dataclass

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, require
 from hdagap_planner.egocircle import InflatedEgocircle, inflated_egocircle
 
 TWO_PI = 2.0 * math.pi
@@ -42,6 +43,20 @@ class GapParams:
     virtual_radius_m: float = 0.06
     goal_margin_rad: float = math.radians(10.0)
     gap_goal_range_m: float = 0.2
+
+    def __post_init__(self) -> None:
+        require(
+            self,
+            "gap",
+            angle_threshold_rad=POSITIVE,
+            min_width_m=NON_NEGATIVE,
+            virtual_span_min_rad=NON_NEGATIVE,
+            virtual_spacing_rad=POSITIVE,
+            virtual_range_m=POSITIVE,
+            virtual_radius_m=NON_NEGATIVE,
+            goal_margin_rad=NON_NEGATIVE,
+            gap_goal_range_m=POSITIVE,
+        )
 
 
 @dataclass(frozen=True)

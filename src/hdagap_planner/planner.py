@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, Plan, SafeDistances
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, Bound, at_least, one_of, require
 from hdagap_planner.cfs import CFSOptimizer, CFSParams, max_violation
 from hdagap_planner.dagap import DAGapParams, GapTrajectory, synthesize_trajectories
 from hdagap_planner.gaps import Gap, GapParams
@@ -60,10 +61,19 @@ class PlannerParams:
     cfs: CFSParams = field(default_factory=CFSParams)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"planner mode {self.mode!r} is not one of {', '.join(MODES)}")
-        if self.horizon_steps < 1 or self.dt_s <= 0 or self.v_max_mps <= 0:
-            raise ValueError("planner horizon_steps, dt_s and v_max_mps must be positive")
+        require(
+            self,
+            "planner",
+            mode=one_of(*MODES),
+            horizon_steps=at_least(1),
+            dt_s=POSITIVE,
+            v_max_mps=POSITIVE,
+            plan_speed_fraction=Bound("in (0, 1]", lambda v: 0 < v <= 1),
+            r_ins_m=NON_NEGATIVE,
+            consider_range_m=POSITIVE,
+            n_optimised=at_least(1),
+            violation_weight=NON_NEGATIVE,
+        )
 
     @property
     def step_m(self) -> float:

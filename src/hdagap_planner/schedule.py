@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hdagap_msgs_py.types import FloatArray, Plan
+from hdagap_msgs_py.validation import NON_NEGATIVE, at_least, require
 from hdagap_safety.reference import sample_plan
 
 
@@ -29,8 +30,7 @@ class ScheduleParams:
     latency_steps: int = 5
 
     def __post_init__(self) -> None:
-        if self.latency_steps < 0 or self.replan_period_steps < 1:
-            raise ValueError(f"invalid planner schedule: {self}")
+        require(self, "schedule", replan_period_steps=at_least(1), latency_steps=NON_NEGATIVE)
 
 
 class PlanningSchedule:

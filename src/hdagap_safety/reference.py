@@ -29,6 +29,7 @@ import numpy as np
 
 from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
 from hdagap_msgs_py.types import FloatArray, Plan, RobotState
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, require
 
 _PLAN_INDEX_TOL = 1e-9
 """Times this close (in plan steps) to a plan's start or end count as on it: ``t / dt`` rounds."""
@@ -51,12 +52,13 @@ class ReferenceParams:
     min_heading_speed_mps: float = 1e-4
 
     def __post_init__(self) -> None:
-        if (
-            self.position_time_constant_s <= 0
-            or self.heading_time_constant_s <= 0
-            or self.min_heading_speed_mps < 0
-        ):
-            raise ValueError(f"invalid reference parameters: {self}")
+        require(
+            self,
+            "reference",
+            position_time_constant_s=POSITIVE,
+            heading_time_constant_s=POSITIVE,
+            min_heading_speed_mps=NON_NEGATIVE,
+        )
 
 
 def sample_plan(plan: Plan, t_s: float) -> tuple[FloatArray, FloatArray]:

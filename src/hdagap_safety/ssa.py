@@ -34,6 +34,7 @@ import numpy as np
 
 from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
 from hdagap_msgs_py.types import FloatArray, RobotState
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, Bound, require
 from hdagap_safety.qp2d import solve_box_qp_2d
 
 _MIN_DISTANCE_M = 1e-9
@@ -61,11 +62,17 @@ class SSAParams:
     control_weights: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        weights_ok = self.control_weights is None or (
-            len(self.control_weights) == 2 and min(self.control_weights) > 0
+        require(
+            self,
+            "SSA",
+            d_min_m=POSITIVE,
+            k=NON_NEGATIVE,
+            eta=POSITIVE,
+            control_weights=Bound(
+                "unset or two positive weights",
+                lambda w: w is None or (len(w) == 2 and min(w) > 0),
+            ),
         )
-        if self.d_min_m <= 0 or self.k < 0 or self.eta <= 0 or not weights_ok:
-            raise ValueError(f"invalid SSA parameters: {self}")
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,16 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
+from hdagap_msgs_py.validation import (
+    INCREASING_PAIR,
+    NON_NEGATIVE,
+    POSITIVE,
+    Bound,
+    at_least,
+    in_range,
+    one_of,
+    require,
+)
 
 
 @dataclass(frozen=True)
@@ -56,28 +66,29 @@ class Scenario:
     yaw_rate_max_radps: float = 2.0
 
     def __post_init__(self) -> None:
-        checks = {
-            "n_agents": self.n_agents >= 0,
-            "dt_s": self.dt_s > 0,
-            "max_steps": self.max_steps > 0,
-            "agent_radius_m": self.agent_radius_m > 0,
-            "speed_min_mps": 0 <= self.speed_min_mps <= self.speed_max_mps,
-            "speed_max_mps": self.speed_max_mps >= self.speed_min_mps,
-            "collision_distance_m": self.collision_distance_m >= 0,
-            "sensor_range_m": self.sensor_range_m > 0,
-            "range_noise_sigma_m": self.range_noise_sigma_m >= 0,
-            "n_beams": self.n_beams >= 3,
-            "fov_rad": 0 < self.fov_rad <= 2 * math.pi + 1e-9,
-            "robot_model": self.robot_model in ("unicycle", "holonomic"),
-            "v_max_mps": self.v_max_mps > 0,
-            "accel_max_mps2": self.accel_max_mps2 > 0,
-            "field_x_m": self.field_x_m[0] < self.field_x_m[1],
-            "field_y_m": self.field_y_m[0] < self.field_y_m[1],
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            values = ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
-            raise ValueError(f"scenario {self.name!r}: invalid parameter(s): {values}")
+        require(
+            self,
+            f"scenario {self.name!r}",
+            n_agents=NON_NEGATIVE,
+            dt_s=POSITIVE,
+            max_steps=POSITIVE,
+            agent_radius_m=POSITIVE,
+            speed_min_mps=in_range(0.0, self.speed_max_mps),
+            speed_max_mps=at_least(self.speed_min_mps, "speed_min_mps"),
+            collision_distance_m=NON_NEGATIVE,
+            sensor_range_m=POSITIVE,
+            range_noise_sigma_m=NON_NEGATIVE,
+            n_beams=at_least(3),
+            fov_rad=Bound("in (0, 2 pi]", lambda v: 0 < v <= 2 * math.pi + 1e-9),
+            robot_model=one_of("unicycle", "holonomic"),
+            v_max_mps=POSITIVE,
+            accel_max_mps2=POSITIVE,
+            yaw_rate_max_radps=NON_NEGATIVE,
+            field_x_m=INCREASING_PAIR,
+            field_y_m=INCREASING_PAIR,
+            goal_box_x_m=INCREASING_PAIR,
+            goal_box_y_m=INCREASING_PAIR,
+        )
 
     @property
     def goal_xy_m(self) -> tuple[float, float]:

@@ -49,6 +49,7 @@ import numpy.typing as npt
 from scipy.stats import chi2
 
 from hdagap_msgs_py.types import FloatArray, LaserScanData, RobotState
+from hdagap_msgs_py.validation import NON_NEGATIVE, OPEN_UNIT_INTERVAL, POSITIVE, at_least, require
 from hdagap_tracking.kalman import eigenvalues_2x2
 
 IntArray = npt.NDArray[np.intp]
@@ -130,27 +131,26 @@ class DetectorParams:
     split_covariance_floor_m: float = 0.008
 
     def __post_init__(self) -> None:
-        checks = {
-            "agent_radius_m": self.agent_radius_m > 0,
-            "range_noise_sigma_m": self.range_noise_sigma_m > 0,
-            "jump_threshold_m": self.jump_threshold_m > 0,
-            "max_gap_beams": self.max_gap_beams >= 0,
-            "max_censored_gap_beams": self.max_censored_gap_beams >= 0,
-            "censoring_band_sigmas": self.censoring_band_sigmas >= 0,
-            "min_beams": self.min_beams >= 3,
-            "fit_iterations": self.fit_iterations >= 1,
-            "goodness_of_fit_p": 0 < self.goodness_of_fit_p < 1,
-            "extent_tolerance_rad": self.extent_tolerance_rad >= 0,
-            "split_cost_drop": self.split_cost_drop > 0,
-            "min_split_separation_m": self.min_split_separation_m >= 0,
-            "max_split_rounds": self.max_split_rounds >= 0,
-            "max_detection_sigma_m": self.max_detection_sigma_m > 0,
-            "covariance_floor_m": self.covariance_floor_m >= 0,
-            "split_covariance_floor_m": self.split_covariance_floor_m >= 0,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"invalid detector parameter(s) {', '.join(bad)} in {self}")
+        require(
+            self,
+            "detector",
+            agent_radius_m=POSITIVE,
+            range_noise_sigma_m=POSITIVE,
+            jump_threshold_m=POSITIVE,
+            max_gap_beams=NON_NEGATIVE,
+            max_censored_gap_beams=NON_NEGATIVE,
+            censoring_band_sigmas=NON_NEGATIVE,
+            min_beams=at_least(3),
+            fit_iterations=at_least(1),
+            goodness_of_fit_p=OPEN_UNIT_INTERVAL,
+            extent_tolerance_rad=NON_NEGATIVE,
+            split_cost_drop=POSITIVE,
+            min_split_separation_m=NON_NEGATIVE,
+            max_split_rounds=NON_NEGATIVE,
+            max_detection_sigma_m=POSITIVE,
+            covariance_floor_m=NON_NEGATIVE,
+            split_covariance_floor_m=NON_NEGATIVE,
+        )
 
 
 @dataclass(frozen=True)

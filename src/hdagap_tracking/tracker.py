@@ -39,6 +39,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from hdagap_msgs_py.types import TRACK_DTYPE, Counters, FloatArray
+from hdagap_msgs_py.validation import NON_NEGATIVE, OPEN_UNIT_INTERVAL, POSITIVE, at_least, require
 from hdagap_tracking import kalman
 
 _UNASSIGNABLE = 1e9
@@ -87,21 +88,20 @@ class TrackerParams:
     visibility_margin_m: float = 0.025
 
     def __post_init__(self) -> None:
-        checks = {
-            "agent_radius_m": self.agent_radius_m > 0,
-            "process_noise_q_m2ps3": self.process_noise_q_m2ps3 >= 0,
-            "measurement_sigma_m": self.measurement_sigma_m > 0,
-            "initial_velocity_sigma_mps": self.initial_velocity_sigma_mps > 0,
-            "gate_probability": 0 < self.gate_probability < 1,
-            "confirm_hits": self.confirm_hits >= 1,
-            "max_misses": self.max_misses >= 1,
-            "max_coast_s": self.max_coast_s >= 0,
-            "max_position_sigma_m": self.max_position_sigma_m > 0,
-            "visibility_margin_m": self.visibility_margin_m >= 0,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"invalid tracker parameter(s) {', '.join(bad)} in {self}")
+        require(
+            self,
+            "tracker",
+            agent_radius_m=POSITIVE,
+            process_noise_q_m2ps3=NON_NEGATIVE,
+            measurement_sigma_m=POSITIVE,
+            initial_velocity_sigma_mps=POSITIVE,
+            gate_probability=OPEN_UNIT_INTERVAL,
+            confirm_hits=at_least(1),
+            max_misses=at_least(1),
+            max_coast_s=NON_NEGATIVE,
+            max_position_sigma_m=POSITIVE,
+            visibility_margin_m=NON_NEGATIVE,
+        )
 
 
 class MultiTargetTracker:

@@ -34,6 +34,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from hdagap_msgs_py.types import SafeDistances
+from hdagap_msgs_py.validation import NON_NEGATIVE, OPEN_UNIT_INTERVAL, POSITIVE, at_least, require
 from hdagap_tracking import kalman
 
 
@@ -62,17 +63,16 @@ class UncertaintyParams:
     process_noise_q_m2ps3: float = kalman.DEFAULT_PROCESS_NOISE_M2PS3
 
     def __post_init__(self) -> None:
-        checks = {
-            "horizon_steps": self.horizon_steps >= 0,
-            "dt_s": self.dt_s > 0,
-            "epsilon": 0 < self.epsilon < 1,
-            "r_ins_m": self.r_ins_m >= 0,
-            "d_safe_max_m": self.d_safe_max_m >= self.r_ins_m,
-            "process_noise_q_m2ps3": self.process_noise_q_m2ps3 >= 0,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"invalid uncertainty parameter(s) {', '.join(bad)} in {self}")
+        require(
+            self,
+            "uncertainty",
+            horizon_steps=NON_NEGATIVE,
+            dt_s=POSITIVE,
+            epsilon=OPEN_UNIT_INTERVAL,
+            r_ins_m=NON_NEGATIVE,
+            d_safe_max_m=at_least(self.r_ins_m, "r_ins_m"),
+            process_noise_q_m2ps3=NON_NEGATIVE,
+        )
 
 
 @lru_cache(maxsize=16)
