@@ -5,6 +5,7 @@
 * ``replay RUN.mcap``: play a recording; ``--live-stack`` runs the stack on its sensor inputs.
 * ``bench``: many episodes, in-process (the paper's tables) or ``--graph`` through the processes.
 * ``episode``: one in-process episode (no ROS at all).
+* ``recover RUN.mcap -o FIXED.mcap``: a closed copy of a recording whose recorder was killed.
 
 Exit codes: 0 success, 1 the episode ended in a collision or timeout, 2 bad configuration (the
 message names the parameter), 3 a node died or did not answer, 130 interrupted.
@@ -46,6 +47,7 @@ from hdagap_bringup.graph import (
     number,
     planner_params,
     safety_params,
+    scenario_of,
     tracking_params,
     uncertainty_params,
 )
@@ -292,6 +294,13 @@ def build_parser() -> argparse.ArgumentParser:
         "repeatable",
     )
 
+    recover = sub.add_parser(
+        "recover",
+        help="copy what an unclosed recording (a killed recorder) holds into a closed one",
+    )
+    recover.add_argument("recording", type=Path, help="the MCAP, closed or not")
+    recover.add_argument("-o", "--output", type=Path, required=True, help="the MCAP to write")
+
     episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
     _add_scenario_args(episode)
     episode.add_argument("--mode", default="full", choices=MODES)
@@ -470,7 +479,7 @@ def _cmd_run(args: argparse.Namespace, scenario: Scenario) -> int:
         keep_run_dir=keep,
         domain_id=args.domain_id,
         default_domain_id=0 if args.nodes else None,
-        goal_xy_m=scenario.goal_xy_m,
+        goal_xy_m=scenario_of(params["sim"]).goal_xy_m if "sim" in params else scenario.goal_xy_m,
         label=label,
         status=not args.no_status,
     )
@@ -775,6 +784,26 @@ def _graph_benchmark(
     return report
 
 
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from mcap.exceptions import McapError
+
+    from hdagap_bringup.mcap_io import recover
+
+    if args.output.exists() or args.output.resolve() == args.recording.resolve():
+        raise ParameterError("bringup", "--output", f"{args.output} exists")
+    try:
+        recording = recover(args.recording, args.output)
+    except (McapError, OSError) as err:
+        args.output.unlink(missing_ok=True)
+        raise ParameterError(
+            "bringup", "recording", f"cannot read {args.recording}: {err}"
+        ) from None
+    state = "closed" if recording.complete else f"unclosed, {recording.recovered_bytes} B readable"
+    counts = ", ".join(f"{t} {n}" for t, n in recording.message_counts.items() if n)
+    print(f"{args.recording} ({state}) -> {args.output}: {counts}")
+    return 0
+
+
 def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
     from hdagap_bringup.episode import run_episode
 
@@ -799,6 +828,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_robot(args)
         if args.command == "replay":
             return _cmd_replay(args)
+        if args.command == "recover":
+            return _cmd_recover(args)
         scenario = _scenario_from(args)
         if args.command == "bench":
             return _cmd_bench(args, scenario, argv)

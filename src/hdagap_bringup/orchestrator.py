@@ -12,7 +12,10 @@ robot (a one-line live status), and shuts the graph down in order:
 
 Children run in their own sessions (a terminal's Ctrl-C reaches the orchestrator only, which
 stops them in this order) and die with it (``PR_SET_PDEATHSIG``), so none is left orphaned. A
-child that exits unexpectedly is reported by name and ends the run with :data:`EXIT_NODE_FAILED`.
+child that exits unexpectedly is noticed within :data:`POLL_PERIOD_S` (plus the handling of what
+arrived meanwhile), reported by name at once, and the orchestrator's own node sends the robot a
+zero ``/cmd_vel`` straight away, before the shutdown above (if the safety node is the one that
+died, nothing else would); the run ends with :data:`EXIT_NODE_FAILED`.
 
 Environment of the children: ``ROS_DOMAIN_ID`` (given, inherited, or a free one reserved the
 ``domain_coordinator`` way), ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (``LOCALHOST`` unless set),
@@ -63,6 +66,10 @@ START_ORDER = ("recorder", "tracking", "uncertainty", "planner", "safety", "sim"
 
 REPLAY_STARTUP_TIMEOUT_S = 120.0
 """How long a replay waits for the live stack's nodes (imports take long on a busy machine)."""
+
+POLL_PERIOD_S = 0.05
+"""Longest wait for a message between two looks at the children: bounds how long a node's death
+goes unnoticed (plus the time to handle what arrived meanwhile)."""
 
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 3.0
@@ -597,18 +604,20 @@ def _run_in_domain(
         if plan.mode == "replay" and plan.replay is not None:
             try:
                 finished, failure = _play(
-                    plan.replay, plan.remaps, supervisor, monitor, stop, status, plan
+                    plan.replay, plan.remaps, supervisor, monitor, stop, status, plan, err
                 )
             except StartupTimeoutError as exc:
                 timeout = str(exc)
         else:
             while not stop.is_set:
-                monitor.spin(0.05)
+                monitor.spin(POLL_PERIOD_S)
                 for child in supervisor.poll():
                     if child.name == "sim" and child.returncode == 0:
                         finished = True
                     else:
                         failure = child
+                if failure is not None:
+                    _stop_the_robot(failure, monitor, err)
                 if finished or failure is not None:
                     break
                 status.update(monitor.status_text(plan.label))
@@ -655,6 +664,14 @@ def _run_in_domain(
         else:
             success = outcome.result["outcome"] == "success"
             outcome.exit_code = EXIT_OK if success else EXIT_EPISODE_FAILED
+    recorder = supervisor.children.get("recorder")
+    if plan.record is not None and recorder is not None and recorder.returncode != 0:
+        err.write(
+            f"the recording {plan.record} was not closed (the recorder "
+            f"{describe_exit(recorder.returncode or 0)}): it is readable up to its last complete "
+            f"chunk; `python -m hdagap_bringup recover {plan.record} -o FIXED.mcap` makes a "
+            "closed copy\n"
+        )
     stopped_early = [c for c in supervisor.children.values() if c.returncode not in (0, None)]
     for child in stopped_early:
         if child is not failure and not outcome.interrupted and child.name != "recorder":
@@ -662,6 +679,20 @@ def _run_in_domain(
                 f"warning: node {child.name!r} ended with {describe_exit(child.returncode or 0)}\n"
             )
     return outcome
+
+
+def _stop_the_robot(failure: Child, monitor: Monitor, err: TextIO) -> None:
+    """A node died: say so at once and send the robot a zero command before anything else.
+
+    If the safety node is the one that died, this zero command is the last the robot gets; if
+    another did, the safety node sends its own when it is stopped next.
+    """
+    err.write(
+        f"node {failure.name!r} (pid {failure.pid}) {describe_exit(failure.returncode or 0)}: "
+        f"sending a zero {monitor.cmd_topic} and stopping the graph\n"
+    )
+    err.flush()
+    monitor.send_zero_twist()
 
 
 def _play(
@@ -672,6 +703,7 @@ def _play(
     stop: StopFlag,
     status: StatusLine,
     plan: RunPlan,
+    err: TextIO,
 ) -> tuple[bool, Child | None]:
     """Play the recording while watching the children; returns ``(played to the end, failure)``."""
     from hdagap_bringup.player import play
@@ -681,6 +713,8 @@ def _play(
     def should_stop() -> bool:
         monitor.spin(0.0)
         for child in supervisor.poll():
+            if not failure:
+                _stop_the_robot(child, monitor, err)
             failure.append(child)
         status.update(monitor.status_text(plan.label))
         return stop.is_set or bool(failure)

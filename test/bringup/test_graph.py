@@ -14,10 +14,10 @@ import json
 import math
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import Twist
+from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -329,27 +330,91 @@ def test_robot_mode_drives_on_renamed_topics(domain_id: int, fixture_node: Fixtu
 # --- (e) a child dies ----------------------------------------------------------------------------
 
 
-def test_killed_child_ends_the_run_naming_it(domain_id: int, fixture_node: FixtureNode) -> None:
-    clock: list[Clock] = []
-    fixture_node.node.create_subscription(Clock, "/clock", clock.append, 10)
+class LineReader(threading.Thread):
+    """Collects a pipe's lines with their arrival (wall) time."""
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(daemon=True)
+        self.stream = stream
+        self.lines: list[tuple[float, str]] = []
+
+    def run(self) -> None:
+        for line in self.stream:
+            self.lines.append((time.time(), line))
+
+    @property
+    def text(self) -> str:
+        return "".join(line for _, line in self.lines)
+
+
+@pytest.mark.parametrize(
+    ("victim", "module"),
+    [("planner", "hdagap_planner.node"), ("safety", "hdagap_safety.node")],
+)
+def test_killed_child_stops_the_robot_and_ends_the_run_naming_it(
+    domain_id: int, fixture_node: FixtureNode, tmp_path: Path, victim: str, module: str
+) -> None:
+    """SIGKILL of a stack node: the orchestrator says so at once, the robot's last command is a
+    zero Twist (the orchestrator's own when the safety node is the one killed), the rest stops,
+    the exit code is 3 naming the node, and the recording holds everything up to the kill."""
+    clock_ns: list[int] = []
+    commands: list[tuple[Twist, int]] = []  # with the publisher's source timestamp, ns
+    fixture_node.node.create_subscription(
+        Clock, "/clock", lambda m: clock_ns.append(codecs.decode_clock(m)), 10
+    )
+    fixture_node.node.create_subscription(
+        Twist,
+        CMD_VEL,
+        lambda m, info: commands.append((m, info["source_timestamp"])),
+        qos_for(CMD_VEL),
+    )
+    record = tmp_path / "run" / "run.mcap"
     shm_before = fastdds_shm_names()
-    process = bringup(["--rate", "1", "--no-record", "--no-status"], domain_id)
+    process = bringup(["--rate", "1", "--record", str(record), "--no-status"], domain_id)
+    out, err = LineReader(process.stdout), LineReader(process.stderr)
+    out.start()
+    err.start()
     try:
-        assert fixture_node.spin_until(lambda: len(clock) > 3, 120.0), "the simulation never ran"
+        assert fixture_node.spin_until(lambda: len(clock_ns) > 5, 120.0), "the simulation never ran"
         children = children_of(process.pid)
-        planner = [pid for pid, cmd in children.items() if "hdagap_planner.node" in cmd]
-        assert len(children) == 5 and len(planner) == 1, children
-        os.kill(planner[0], signal.SIGKILL)
-        code, out, err = finish(process, 60.0)
+        target = [pid for pid, cmd in children.items() if module in cmd]
+        assert len(children) == 6 and len(target) == 1, children
+        fixture_node.spin_until(lambda: False, 0.2)
+        clock_at_kill_ns = max(clock_ns)
+        killed_ns = time.time_ns()
+        os.kill(target[0], signal.SIGKILL)
+        assert fixture_node.spin_until(lambda: process.poll() is not None, 60.0), err.text
+        fixture_node.spin_until(lambda: False, 0.3)
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
-    assert code == 3, out + err
-    assert "node 'planner'" in err and "SIGKILL" in err
-    # A failed run keeps its scratch folder for the logs it names; this one is not needed.
-    log = re.search(r"log (\S+)/log/planner\.log", err)
-    assert log is not None and Path(log.group(1), "params.yaml").is_file()
-    shutil.rmtree(log.group(1))
+    out.join(5.0)
+    err.join(5.0)
+    assert process.returncode == 3, out.text + err.text
+    assert f"error: node {victim!r}" in err.text and "SIGKILL" in err.text
+    noticed = [t for t, line in err.lines if line.startswith(f"node {victim!r}")]
+    assert noticed and "sending a zero /cmd_vel" in err.text
+    print(f"{victim} killed: the orchestrator said so {noticed[0] - killed_ns / 1e9:.3f} s later")
+
+    last, _ = commands[-1]
+    assert (last.linear.x, last.linear.y, last.angular.z) == (0.0, 0.0, 0.0)
+    after = [m for m, stamp_ns in commands if stamp_ns > killed_ns]
+    if victim == "safety":
+        # Only the orchestrator publishes /cmd_vel once the safety node is dead: all zero.
+        assert after and all(m.linear.x == 0.0 and m.angular.z == 0.0 for m in after)
     assert not [pid for pid in children if alive(pid)], "orphaned node processes"
     new_ports = domain_ports(fastdds_shm_names() - shm_before, domain_id)
     assert stale_fastdds_shm(new_ports, list(children)) == []
+
+    # The recorder was stopped last and closed the file: every reader reads it, up to the kill.
+    with record.open("rb") as stream:
+        mcap_reader = make_reader(stream, validate_crcs=True)
+        assert mcap_reader.get_summary() is not None
+        recorded = [(c.topic, m.log_time) for _, c, m in mcap_reader.iter_messages()]
+    recorded_clock_ns = [t for topic, t in recorded if topic == "/clock"]
+    assert max(recorded_clock_ns) >= clock_at_kill_ns
+    with AnyReader([record]) as bag:
+        cmd = [c for c in bag.connections if c.topic == CMD_VEL]
+        twists = [bag.deserialize(raw, c.msgtype) for c, _, raw in bag.messages(connections=cmd)]
+        assert bag.message_count == len(recorded)
+    assert twists and twists[-1].linear.x == 0.0 and twists[-1].angular.z == 0.0
