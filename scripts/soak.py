@@ -238,14 +238,14 @@ def evaluate(
     command: list[str],
 ) -> dict[str, Any]:
     violations = []
-    after_warmup = [s for s in samples if s["sim_s"] >= args.warmup_s]
-    start, end = (after_warmup[0], samples[-1]) if after_warmup else (samples[0], samples[-1])
+    # From the end of the warm-up to the last sample with every process still running (the
+    # shutdown comes after it).
+    after_warmup = [s for s in samples if s["sim_s"] >= args.warmup_s] or samples
+    start = after_warmup[0]
+    end = [s for s in after_warmup if set(s["rss_kib"]) >= set(start["rss_kib"])][-1]
     memory = {}
-    for name in sorted(end["rss_kib"]):
-        first = start["rss_kib"].get(name)
-        last = end["rss_kib"][name]
-        if first is None:
-            continue
+    for name in sorted(start["rss_kib"]):
+        first, last = start["rss_kib"][name], end["rss_kib"][name]
         growth_mib = (last - first) / KIB
         frac = (last - first) / first
         memory[name] = {
@@ -293,6 +293,7 @@ def evaluate(
             "max_latency_ratio": args.max_latency_ratio,
         },
         "violations": violations,
+        "samples": samples,
     }
 
 

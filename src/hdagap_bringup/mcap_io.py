@@ -9,9 +9,12 @@ Durability: a chunk is closed when its uncompressed size exceeds ``chunk_size_by
 (:data:`CHUNK_SIZE_BYTES`, 256 KiB) or ``flush_interval_s`` (:data:`FLUSH_INTERVAL_S`, 1 s) after
 its first message, whichever comes first, and every closed chunk goes to the operating system at
 once (no user-space buffer). Killing the writing process (SIGKILL) therefore loses only the open
-chunk: at most 256 KiB and about one second of messages. The file then has no summary; Foxglove
-and ``mcap recover`` read it, and so does :class:`Recording` (linearly, up to the last complete
-record). :meth:`RecordingWriter.close` (the recorder does it on SIGINT / SIGTERM) loses nothing.
+chunk: at most 256 KiB and one second of messages (the graph at ``run --rate 10`` fills 256 KiB
+in about 0.5 s). The file then has no summary; Foxglove, ``mcap recover``, the ``mcap``
+library's non-seeking reader (until its ``EndOfFile``) and :class:`Recording` (linearly, up to
+the last complete record, also if the kill tore the last chunk) read it; ``rosbags`` needs the
+footer and reads the copy :func:`recover` writes. :meth:`RecordingWriter.close` (the recorder
+does it on SIGINT / SIGTERM) loses nothing.
 """
 
 from __future__ import annotations

@@ -6,9 +6,12 @@ DDS runs in subprocesses, each test on its own free ROS_DOMAIN_ID, with bounded 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -18,14 +21,17 @@ from typing import Any
 
 import pytest
 from geometry_msgs.msg import Twist
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap_ros2.reader import read_ros2_messages
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from hdagap_bringup.cli import main
 from hdagap_bringup.mcap_io import Recording, RecordingWriter, recover
 from hdagap_bringup.mcap_schemas import (
     DELIMITER,
@@ -277,6 +283,70 @@ def test_unclosed_file_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
     assert Recording(path).message_counts == {"/cmd_vel": 500}
 
 
+class _Pipe(io.RawIOBase):
+    """A file read as a pipe would be (no seeking): what the stock non-seeking reader gets."""
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__()
+        self._stream = io.BytesIO(data)
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        return self._stream.readinto(buffer)
+
+
+def _stock_streaming_read(data: bytes) -> list[bytes]:
+    """Messages the ``mcap`` library's non-seeking reader gets out of ``data``, CRCs checked,
+    in file order, up to where the file stops making sense."""
+    reader = make_reader(io.BufferedReader(_Pipe(data)), validate_crcs=True)
+    assert isinstance(reader, NonSeekingReader)
+    got = []
+    with contextlib.suppress(EndOfFile, McapError, struct.error):  # the end of what was written
+        for _, _, message in reader.iter_messages(log_time_order=False):
+            got.append(message.data)
+    return got
+
+
+def test_killed_writer_leaves_every_complete_chunk_readable(tmp_path: Path) -> None:
+    """What a SIGKILL leaves, at any instant, also torn in the middle of a chunk's write: every
+    reader that does not need the footer reads all complete chunks; rosbags needs the footer
+    and reads the recovered copy."""
+    path = tmp_path / "killed.mcap"
+    chunk = 2048
+    writer = RecordingWriter(path, chunk_size_bytes=chunk, flush_interval_s=3600.0)
+    writer.add_topic("/cmd_vel", "geometry_msgs/msg/Twist")
+    for i in range(500):
+        writer.write("/cmd_vel", _twist(i), i, i)
+    left = path.read_bytes()
+    chunk_ends = []
+    with path.open("rb") as stream, contextlib.suppress(EndOfFile):
+        for record in StreamReader(stream, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                chunk_ends.append(stream.tell())
+    writer.close()
+    assert len(chunk_ends) > 3
+    torn = left[: chunk_ends[-1] - 10]  # killed while the last chunk was being written
+    for data, complete_chunks in ((left, len(chunk_ends)), (torn, len(chunk_ends) - 1)):
+        (tmp_path / "left.mcap").write_bytes(data)
+        ours = [m.data for m in Recording(tmp_path / "left.mcap").messages()]
+        stock = _stock_streaming_read(data)
+        assert ours == stock == [_twist(i) for i in range(len(stock))]
+        # Complete chunks hold about chunk // message-record bytes each; nothing else is lost.
+        per_chunk = len(stock) / complete_chunks
+        assert 500 - len(stock) <= 2 * per_chunk
+        with pytest.raises(AnyReaderError), AnyReader([tmp_path / "left.mcap"]) as bag:
+            bag.message_count  # noqa: B018 - opening is what fails
+        fixed = tmp_path / "fixed.mcap"
+        fixed.unlink(missing_ok=True)
+        assert main(["recover", str(tmp_path / "left.mcap"), "-o", str(fixed)]) == 0
+        with AnyReader([fixed]) as bag:
+            twists = [bag.deserialize(raw, c.msgtype) for c, _, raw in bag.messages()]
+        assert [t.linear.x for t in twists] == [float(i) for i in range(len(stock))]
+    assert main(["recover", str(tmp_path / "left.mcap"), "-o", str(fixed)]) == 2  # exists
+
+
 def test_open_chunk_is_closed_after_the_flush_interval(tmp_path: Path) -> None:
     now = [0.0]
     path = tmp_path / "slow.mcap"
@@ -403,3 +473,4 @@ def test_sigkill_loses_at_most_the_last_chunk(tmp_path: Path, ros_env: dict[str,
     assert 0 <= lost <= chunk // len(_twist(0))
     with AnyReader([recovered]) as reader:
         assert reader.message_count == len(xs)
+    assert _stock_streaming_read(out.read_bytes()) == [_twist(i) for i in range(len(xs))]
