@@ -458,13 +458,15 @@ def test_detection_covariances_are_used() -> None:
     ],
 )
 def test_invalid_parameters_are_rejected(field: str, value: float) -> None:
-    # The message lists the offending fields before repeating the whole dataclass.
-    with pytest.raises(ValueError, match=rf"parameter\(s\) {re.escape(field)} in "):
+    # The message names the offending field, its bound and its value.
+    with pytest.raises(ValueError, match=rf"parameter\(s\): {re.escape(field)} must be .*, got "):
         TrackerParams(**{field: value})
 
 
 def test_all_invalid_parameters_are_named() -> None:
-    with pytest.raises(ValueError, match=r"parameter\(s\) confirm_hits, max_misses in "):
+    with pytest.raises(
+        ValueError, match=r"parameter\(s\): confirm_hits must be >= 1, got 0; max_misses must be"
+    ):
         TrackerParams(confirm_hits=0, max_misses=-1)
 
 

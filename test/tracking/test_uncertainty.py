@@ -287,6 +287,6 @@ def test_no_tracks_give_empty_safe_distances() -> None:
     ],
 )
 def test_invalid_parameters_are_rejected(field: str, value: float) -> None:
-    # The message lists the offending fields before repeating the whole dataclass.
-    with pytest.raises(ValueError, match=rf"parameter\(s\) {re.escape(field)} in "):
+    # The message names the offending field, its bound and its value.
+    with pytest.raises(ValueError, match=rf"parameter\(s\): {re.escape(field)} must be .*, got "):
         UncertaintyParams(**{field: value})
