@@ -17,8 +17,8 @@ orchestrator and of each node process. Reported per node: RSS at the end of the 
 The latency samples (the simulator's, one per answered step, in step order) are cut into windows
 of ``--window-s`` simulated seconds, each with its p50 and p99.
 
-Everything is recorded (the recorder is one of the processes watched); the run folder is deleted
-afterwards unless ``--keep DIR``.
+Everything is recorded (the recorder is one of the processes watched); the recording, the log and
+the parameters are deleted afterwards unless ``--keep DIR``.
 
 Bounds (exit code 1 if one is violated, 2 for bad arguments, 3 if the run itself failed):
 
@@ -150,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-growth-frac", type=float, default=0.20)
     parser.add_argument("--max-growth-mib", type=float, default=30.0)
     parser.add_argument("--max-latency-ratio", type=float, default=2.0)
-    parser.add_argument("--keep", type=Path, help="keep the run folder here (else deleted)")
+    parser.add_argument(
+        "--keep", type=Path, help="a new folder for the run, its log and parameters (else deleted)"
+    )
     parser.add_argument("--json", type=Path, help="write the report here")
     args = parser.parse_args(argv)
     sim_s = 60.0 * args.sim_minutes
@@ -165,11 +167,15 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
 
-    work = Path(tempfile.mkdtemp(prefix="hdagap-soak-"))
+    work = args.keep or Path(tempfile.mkdtemp(prefix="hdagap-soak-"))
+    if args.keep is not None and args.keep.exists():
+        print(f"error: --keep {args.keep} exists", file=sys.stderr)
+        return 2
+    work.mkdir(parents=True, exist_ok=True)
     section, n_agents = soak_parameters(sim_s)
     params = work / "soak.yaml"
     params.write_text(yaml.safe_dump(section))
-    run_dir = args.keep or work / "run"
+    run_dir = work / "run"
     command = [
         sys.executable, "-m", "hdagap_bringup", "run",
         "--rate", str(args.rate), "--seed", str(args.seed), "--params", str(params),
