@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState
+from hdagap_msgs_py.validation import POSITIVE, at_least, require
 
 
 @dataclass(frozen=True)
@@ -47,8 +48,14 @@ class EscapeParams:
     clear_m: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.horizon_s <= 0 or self.n_headings < 4 or self.n_samples < 2 or self.clear_m <= 0:
-            raise ValueError(f"invalid escape parameters: {self}")
+        require(
+            self,
+            "SSA escape",
+            horizon_s=POSITIVE,
+            n_headings=at_least(4),
+            n_samples=at_least(2),
+            clear_m=POSITIVE,
+        )
 
 
 def predicted_clearance(
