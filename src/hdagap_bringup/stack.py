@@ -17,6 +17,7 @@ in nanoseconds, float32 scans, odometry via its quaternion and body-frame twist,
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -24,7 +25,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hdagap_msgs_py.kinematics import RobotModel
+from hdagap_msgs_py.scan_check import MEANING, ScanSanitizer
 from hdagap_msgs_py.types import (
+    STOP,
     Counters,
     FloatArray,
     LaserScanData,
@@ -40,10 +43,17 @@ from hdagap_planner.schedule import PlanningSchedule, ScheduleParams, predicted_
 from hdagap_safety.controller import SafetyController
 from hdagap_safety.reference import ReferenceParams
 from hdagap_safety.ssa import SSAParams
+from hdagap_safety.staleness import StalenessMonitor, StalenessParams, braking_command
 from hdagap_sim.scenarios import Scenario
 from hdagap_tracking.detection import DetectorParams, detect_agents_with_covariance
 from hdagap_tracking.tracker import MultiTargetTracker, TrackerParams
 from hdagap_tracking.uncertainty import UncertaintyParams, robust_safe_distances
+
+TRACKING_CAUSES: dict[str, str] = {
+    **MEANING,
+    "odom.non_finite": "the odometry paired with the scan is not finite: the tracks coast",
+}
+"""What :class:`TrackingCore` may report about a scan (:attr:`TrackingCore.last_causes`)."""
 
 TIMED_MODULES = ("detect_track", "uncertainty", "dagap", "cfs", "plan_total", "ssa")
 
@@ -60,6 +70,7 @@ class StackParams:
     schedule: ScheduleParams = field(default_factory=ScheduleParams)
     reference: ReferenceParams = field(default_factory=ReferenceParams)
     ssa: SSAParams = field(default_factory=SSAParams)
+    staleness: StalenessParams = field(default_factory=StalenessParams)
     goal_tolerance_m: float = 0.02
 
     def __post_init__(self) -> None:
@@ -99,21 +110,51 @@ class StackParams:
 class TrackingCore:
     """Scan + odometry -> confirmed tracks (the tracking node's work).
 
+    Every scan first goes through :class:`~hdagap_msgs_py.scan_check.ScanSanitizer`; what it
+    found is counted (``scan.<cause>``) and kept in :attr:`last_causes` for the node to report.
+    A rejected scan, or one paired with non-finite odometry (``odom.non_finite``), is a step
+    without measurement: the tracks coast through it (nothing is expected to be seen, so no
+    miss counts), and a stamp older than the previous one resets the tracks (the tracker's
+    ``tracker.time_reset``).
+
     Attributes:
         tracker: the multi-target tracker (its counters are the tracking node's).
+        sanitizer: the scan checks (it remembers the previous stamp and beam layout).
+        counters: ``scan.<cause>`` per checked scan, ``odom.non_finite``.
+        last_causes: the causes found in the last scan (plus ``odom.non_finite``).
         timings_s: ``detect_track`` compute time per scan, s.
     """
 
     def __init__(self, detector: DetectorParams, tracker: TrackerParams) -> None:
         self.detector = detector
         self.tracker = MultiTargetTracker(tracker)
+        self.sanitizer = ScanSanitizer()
+        self.counters = Counters()
+        self.last_causes: tuple[str, ...] = ()
         self.timings_s: dict[str, list[float]] = {"detect_track": []}
 
     def step(self, scan: LaserScanData, odom: RobotState) -> np.ndarray:
         """Update the tracks with one scan taken at ``odom``'s pose; returns the track table."""
         c0 = time.perf_counter()
-        detections, covariances = detect_agents_with_covariance(scan, odom, self.detector)
-        self.tracker.update(detections, scan.stamp_s, odom.position, scan.range_max_m, covariances)
+        checked = self.sanitizer.check(scan)
+        causes = checked.causes
+        for cause in causes:
+            self.counters.incr(f"scan.{cause}")
+        pose = (odom.x_m, odom.y_m, odom.yaw_rad)
+        if not all(np.isfinite(pose)):
+            self.counters.incr("odom.non_finite")
+            causes = (*causes, "odom.non_finite")
+        self.last_causes = causes
+        if checked.scan is None or "odom.non_finite" in causes:
+            # Predict only: with a sensor range of zero no track is expected to be seen.
+            origin = np.zeros(2) if "odom.non_finite" in causes else odom.position
+            self.tracker.update(np.zeros((0, 2)), checked.stamp_s, origin, 0.0)
+        else:
+            scan = checked.scan
+            detections, covariances = detect_agents_with_covariance(scan, odom, self.detector)
+            self.tracker.update(
+                detections, scan.stamp_s, odom.position, scan.range_max_m, covariances
+            )
         tracks = self.tracker.tracks()
         self.timings_s["detect_track"].append(time.perf_counter() - c0)
         return tracks
@@ -217,10 +258,20 @@ class PlanningCore:
 class SafetyCore:
     """The safety node's work: adopt plans when they take over, then reference + SSA.
 
+    Stale inputs (:mod:`hdagap_safety.staleness`) stop the robot: a stale plan is dropped (the
+    robot brakes as without a plan, SSA-filtered); stale or non-finite odometry, or stale
+    tracks, give a blind braking ramp from the last command. When no tracks come at all the
+    node asks :meth:`idle` for that ramp. A step stamped before the previous one (the clock
+    jumped back) drops the plans, which belong to the old timeline.
+
     Attributes:
         controller: reference tracking + SSA (its counters are the safety node's).
         active_plan: the plan being followed, or ``None``.
-        counters: ``ssa_modified``, ``ssa_infeasible``.
+        staleness: which inputs are stale (its counters: episodes, ``stale_<input>``).
+        last_command: the last command returned.
+        newly_stale: the inputs that became stale at the last call (to report once).
+        counters: ``ssa_modified``, ``ssa_infeasible``, ``stale_stop_steps`` (blind braking
+            commands), ``time_reset``, and the staleness episodes.
         timings_s: ``ssa`` compute time per control step, s.
     """
 
@@ -234,9 +285,11 @@ class SafetyCore:
         uses_ssa: bool = True,
         goal_xy_m: tuple[float, float] | None = None,
         goal_tolerance_m: float = 0.02,
+        staleness: StalenessParams | None = None,
     ) -> None:
         if dt_s <= 0:
             raise ValueError(f"control period dt_s must be > 0, got {dt_s}")
+        self.model = model
         self.dt_s = dt_s
         self.uses_ssa = uses_ssa
         self.controller = SafetyController(
@@ -245,8 +298,17 @@ class SafetyCore:
         self.active_plan: Plan | None = None
         self._waiting: list[Plan] = []
         self._no_tracks = empty_tracks()
-        self.counters = Counters()
+        self.staleness = StalenessMonitor(staleness)
+        self.last_command = STOP
+        self.newly_stale: tuple[str, ...] = ()
+        self._last_stamp_s: float | None = None
+        self._last_command_s: float | None = None
+        self._counters = Counters()
         self.timings_s: dict[str, list[float]] = {"ssa": []}
+
+    @property
+    def counters(self) -> Counters:
+        return Counters({**self._counters.values, **self.staleness.counters.values})
 
     def set_goal(self, goal_xy_m: tuple[float, float]) -> None:
         self.controller.goal_xy = goal_xy_m
@@ -256,23 +318,74 @@ class SafetyCore:
         self._waiting.append(plan)
         self._waiting.sort(key=lambda p: p.stamp_s)
 
-    def step(self, stamp_s: float, odom: RobotState, tracks: np.ndarray) -> VelocityCommand:
-        """The velocity command of the control step at ``stamp_s``."""
+    def step(
+        self,
+        stamp_s: float,
+        odom: RobotState,
+        tracks: np.ndarray,
+        now_s: float | None = None,
+    ) -> VelocityCommand:
+        """The velocity command of the control step at ``stamp_s`` (the tracks' stamp).
+
+        Args:
+            stamp_s: the tracks' stamp, s.
+            odom: the robot state paired with them.
+            tracks: the track table.
+            now_s: the node's clock, s (default ``stamp_s``: the in-process stack, where
+                nothing is late).
+        """
+        if self._last_stamp_s is not None and stamp_s < self._last_stamp_s:
+            self._counters.incr("time_reset")
+            self.active_plan, self._waiting = None, []
+            self.staleness.reset()
+            self._last_command_s = None
+        self._last_stamp_s = stamp_s
         # Half a step of slack: a stamp computed as t + latency may round either side of the
         # step's own nanosecond time, and the plan belongs to that step either way.
         due = [p for p in self._waiting if p.stamp_s <= stamp_s + 0.5 * self.dt_s]
         if due:
             self.active_plan = due[-1]
             self._waiting = self._waiting[len(due) :]
+        now = stamp_s if now_s is None else max(now_s, stamp_s)
+        pose = (odom.x_m, odom.y_m, odom.yaw_rad, odom.vx_mps, odom.vy_mps)
+        stale, self.newly_stale = self.staleness.check(
+            now,
+            plan_stamp_s=None if self.active_plan is None else self.active_plan.stamp_s,
+            odom_age_s=stamp_s - odom.stamp_s if all(map(math.isfinite, pose)) else math.nan,
+            tracks_stamp_s=stamp_s,
+        )
         c0 = time.perf_counter()
-        agents = tracks if self.uses_ssa else self._no_tracks
-        cmd, info = self.controller.step(odom, self.active_plan, agents, stamp_s, self.dt_s)
+        if "odom" in stale or "scan" in stale:
+            cmd = braking_command(self.last_command, self.model, self.dt_s)
+            self._counters.incr("stale_stop_steps")
+        else:
+            plan = None if "plan" in stale else self.active_plan
+            agents = tracks if self.uses_ssa else self._no_tracks
+            cmd, info = self.controller.step(odom, plan, agents, stamp_s, self.dt_s)
+            if info.infeasible:
+                self._counters.incr("ssa_infeasible")
+            if info.modified:
+                self._counters.incr("ssa_modified")
         self.timings_s["ssa"].append(time.perf_counter() - c0)
-        if info.infeasible:
-            self.counters.incr("ssa_infeasible")
-        if info.modified:
-            self.counters.incr("ssa_modified")
+        self.last_command, self._last_command_s = cmd, now
         return cmd
+
+    def idle(self, now_s: float) -> VelocityCommand | None:
+        """The braking command due at ``now_s`` while no tracks arrive, if any.
+
+        ``None`` until the newest tracks are older than ``scan_timeout_s``, and between two
+        commands of the ramp (one per control step of the node's clock).
+        """
+        if self._last_stamp_s is None or self._last_command_s is None:
+            return None
+        stale, self.newly_stale = self.staleness.check(now_s, tracks_stamp_s=self._last_stamp_s)
+        since = now_s - self._last_command_s
+        if "scan" not in stale or 0.0 <= since < self.dt_s * (1.0 - 1e-6):
+            return None
+        self.last_command = braking_command(self.last_command, self.model, self.dt_s)
+        self._last_command_s = now_s
+        self._counters.incr("stale_stop_steps")
+        return self.last_command
 
 
 class OdometryBuffer:
@@ -280,13 +393,18 @@ class OdometryBuffer:
 
     A message stamped ``T`` is paired once odometry stamped ``T`` or later has arrived (odometry
     comes in order, so nothing older is still on its way), with the latest state stamped at or
-    before ``T``: in the simulator that is the state of the very step.
+    before ``T``: in the simulator that is the state of the very step. Odometry older than the
+    newest (a bag looping, a restarted simulator) empties the buffer: the states it held belong
+    to another timeline.
     """
 
     def __init__(self, capacity: int = 200) -> None:
         self._states: deque[RobotState] = deque(maxlen=capacity)
 
     def add(self, state: RobotState) -> None:
+        """Keep a state; one older than the newest (the clock jumped back) starts afresh."""
+        if self._states and state.stamp_s < self._states[-1].stamp_s:
+            self._states.clear()
         self._states.append(state)
 
     @property
@@ -327,6 +445,7 @@ class NavigationStack:
             uses_ssa=params.uses_ssa,
             goal_xy_m=goal,
             goal_tolerance_m=params.goal_tolerance_m,
+            staleness=params.staleness,
         )
         self.step_index = 0
         self.timings_s: dict[str, list[float]] = {m: [] for m in TIMED_MODULES}
@@ -361,8 +480,15 @@ class NavigationStack:
 
     @property
     def counters(self) -> Counters:
-        """Planning and SSA event counters (the tracker and the controller keep their own)."""
-        return Counters({**self.planning.counters.values, **self.safety_core.counters.values})
+        """Scan-check, planning and safety event counters (the tracker and the controller keep
+        their own)."""
+        return Counters(
+            {
+                **self.tracking.counters.values,
+                **self.planning.counters.values,
+                **self.safety_core.counters.values,
+            }
+        )
 
     def step(self, scan: LaserScanData, odom: RobotState) -> VelocityCommand:
         """One control step at the scan's stamp: returns the command for ``/cmd_vel``."""

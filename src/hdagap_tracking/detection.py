@@ -48,14 +48,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
+from hdagap_msgs_py.scan_check import covers_full_circle
 from hdagap_msgs_py.types import FloatArray, LaserScanData, RobotState
 from hdagap_tracking.kalman import eigenvalues_2x2
 
 IntArray = npt.NDArray[np.intp]
 ComplexArray = npt.NDArray[np.complex128]
-
-_FULL_CIRCLE_TOL = 0.5
-"""A scan is circular when its beams span 2 pi to within half an increment."""
 
 _GAUSS_NEWTON_STEPS = 2
 """Fits take Gauss-Newton steps first (robust from a rough start), then Newton steps."""
@@ -283,9 +281,9 @@ def _segment(
         near_limit & near_limit[nxt], params.max_censored_gap_beams, params.max_gap_beams
     )
     link = (free_between <= max_free) & (np.abs(points[nxt] - points) <= threshold)
-    increment = abs(scan.angle_increment_rad)
     breaks = np.flatnonzero(~link)
-    if abs(n_beams * increment - 2 * math.pi) >= _FULL_CIRCLE_TOL * increment:
+    if not covers_full_circle(n_beams, scan.angle_increment_rad):
+        # A partial field of view: its end beams are not neighbours.
         link[-1] = False
     elif len(breaks) > 0:
         # Start the sequence right after a break: every run is then contiguous, including one

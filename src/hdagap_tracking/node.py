@@ -5,6 +5,9 @@ after ``odom_wait_s`` without it, the latest older odometry serves), then
 :class:`~hdagap_bringup.stack.TrackingCore` updates the tracks, published with the scan's stamp.
 When scans come faster than they are processed only the newest is kept; a scan of a stamp
 already handled (the lockstep simulator repeating a step) gets its tracks again, and no update.
+Every scan is checked (:mod:`hdagap_msgs_py.scan_check`): each defect found is counted and
+warned about at most once per ``WARN_PERIOD_S`` per cause; a scan stamped before the last one
+(a bag looping) resets the tracks.
 """
 
 from __future__ import annotations
@@ -18,10 +21,14 @@ from visualization_msgs.msg import MarkerArray
 
 from hdagap_bringup.graph import default_parameters, tracking_params
 from hdagap_bringup.node_runtime import GraphNode, run_node
-from hdagap_bringup.stack import OdometryBuffer, TrackingCore
+from hdagap_bringup.stack import TRACKING_CAUSES, OdometryBuffer, TrackingCore
 from hdagap_msgs_py import codecs
+from hdagap_msgs_py.scan_check import CauseLimiter
 from hdagap_msgs_py.topics import MARKERS, ODOM, SCAN, TRACKS
 from hdagap_msgs_py.types import LaserScanData
+
+WARN_PERIOD_S = 10.0
+"""Shortest wall time between two warnings about the same kind of scan defect."""
 
 
 class TrackingNode(GraphNode):
@@ -33,6 +40,7 @@ class TrackingNode(GraphNode):
         self.scan: tuple[int, LaserScanData, float] | None = None
         self.last: tuple[int, PointCloud2] | None = None
         self.dropped_scans = 0
+        self.limiter = CauseLimiter(WARN_PERIOD_S)
         self.tracks_pub = self.publisher(PointCloud2, TRACKS)
         self.markers_pub = (
             self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
@@ -42,9 +50,8 @@ class TrackingNode(GraphNode):
 
     def on_scan(self, msg: LaserScan) -> None:
         stamp_ns = codecs.ns_of(msg.header.stamp)
-        if self.last is not None and stamp_ns <= self.last[0]:
-            if stamp_ns == self.last[0]:
-                self.tracks_pub.publish(self.last[1])
+        if self.last is not None and stamp_ns == self.last[0]:
+            self.tracks_pub.publish(self.last[1])
             return
         if self.scan is not None:
             self.dropped_scans += 1
@@ -68,6 +75,12 @@ class TrackingNode(GraphNode):
                 return
         self.scan = None
         tracks = self.core.step(scan, odom)
+        for cause in self.core.last_causes:
+            if self.limiter.allow(cause, time.monotonic()):
+                self.get_logger().warn(
+                    f"scan at {scan.stamp_s:.3f} s: {cause}: {TRACKING_CAUSES[cause]} "
+                    f"(warned at most every {WARN_PERIOD_S:.0f} s; counted in scan.{cause})"
+                )
         msg = codecs.encode_tracks(tracks, stamp_ns)
         self.tracks_pub.publish(msg)
         self.last = (stamp_ns, msg)
@@ -76,6 +89,7 @@ class TrackingNode(GraphNode):
 
     def statistics(self) -> dict[str, Any]:
         counters = {f"tracker_{k}": v for k, v in self.core.tracker.counters.values.items()}
+        counters.update(self.core.counters.values)
         counters["tracking_dropped_scans"] = self.dropped_scans
         return {"timings_s": self.core.timings_s, "counters": counters}
 

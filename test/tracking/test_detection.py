@@ -191,3 +191,48 @@ def test_out_of_bounds_and_contact_readings_are_ignored() -> None:
 def test_invalid_parameters_are_rejected() -> None:
     with pytest.raises(ValueError, match="min_beams"):
         DetectorParams(min_beams=2)
+
+
+def _partial(scan: LaserScanData, first: int, count: int) -> LaserScanData:
+    """Beams ``first .. first + count - 1`` of a scan: a partial field of view."""
+    return LaserScanData(
+        scan.stamp_s,
+        scan.angle_min_rad + first * scan.angle_increment_rad,
+        scan.angle_increment_rad,
+        scan.range_min_m,
+        scan.range_max_m,
+        scan.ranges_m[first : first + count].copy(),
+    )
+
+
+def test_partial_field_of_view_places_agents_by_their_beam_angles(
+    lidar: SimulatedLidar,
+) -> None:
+    rng = np.random.default_rng(11)
+    ahead, behind = polar(0.12, math.radians(40.0)), polar(0.12, math.pi)
+    for _ in range(20):
+        full = lidar.scan(np.array([ahead, behind]), rng=rng)
+        front = _partial(full, 90, 181)  # -90 .. +90 degrees
+        found = detect_agents(front, ORIGIN, PARAMS)
+        assert len(found) == 1
+        assert nearest_errors(found, ahead[None])[0] < 0.01
+        # The same beams listed clockwise (negative increment) describe the same world.
+        mirrored = LaserScanData(
+            0.0, front.angle_max_rad, -front.angle_increment_rad, 0.0, 0.2, front.ranges_m[::-1]
+        )
+        np.testing.assert_allclose(detect_agents(mirrored, ORIGIN, PARAMS), found, atol=1e-9)
+
+
+def test_partial_field_of_view_is_not_joined_across_its_uncovered_sector(
+    lidar: SimulatedLidar,
+) -> None:
+    # Two agents, one seen by the first beams of the scan and one by the last: in a full scan
+    # those beams are neighbours, in a 354-degree field of view six beams are missing between
+    # them and nothing may chain or rejoin the two.
+    a, b = polar(0.1, math.radians(-174.0)), polar(0.1, math.radians(174.5))
+    full = lidar.scan(np.array([a, b]))
+    scan = _partial(full, 3, 354)
+    assert np.isfinite(scan.ranges_m[0]) and np.isfinite(scan.ranges_m[-1])
+    found = detect_agents(scan, ORIGIN, PARAMS)
+    assert len(found) == 2
+    assert np.all(nearest_errors(found, np.array([a, b])) < 0.005)
