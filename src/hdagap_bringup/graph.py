@@ -36,6 +36,7 @@ from hdagap_planner.planner import PlannerParams
 from hdagap_planner.schedule import ScheduleParams
 from hdagap_safety.reference import ReferenceParams
 from hdagap_safety.ssa import SSAParams
+from hdagap_safety.staleness import StalenessParams
 from hdagap_sim.scenarios import Scenario, get_scenario
 from hdagap_tracking.detection import DetectorParams
 from hdagap_tracking.tracker import TrackerParams
@@ -265,13 +266,13 @@ SAFETY_RUNTIME: FlatParams = {
     "publish_stamped_cmd": False,
     "use_ssa": True,
     "control_period_s": 0.1,
-    "input_timeout_s": 0.5,
     "odom_wait_s": 0.05,
     "stats_file": "",
     **GOAL_PARAMS,
 }
-"""``control_period_s`` is the step SSA assumes between two commands; ``input_timeout_s`` of
-silence on ``/hdagap/tracks`` (node clock) makes the node send a zero ``/cmd_vel``."""
+"""``control_period_s`` is the step SSA assumes between two commands. The ``staleness.*``
+timeouts (:class:`~hdagap_safety.staleness.StalenessParams`, node clock) decide when the plan,
+the odometry or the tracks are too old to steer by."""
 
 _ROBOT_FIELDS = ("robot_model", "v_max_mps", "accel_max_mps2", "yaw_rate_max_radps")
 
@@ -303,6 +304,7 @@ def node_parameters(scenario: Scenario, stack: StackParams, node: str) -> FlatPa
             **{f"robot.{k}": getattr(scenario, k) for k in _ROBOT_FIELDS},
             **flatten(stack.reference, "reference."),
             **flatten(stack.ssa, "ssa."),
+            **flatten(stack.staleness, "staleness."),
             "goal_tolerance_m": stack.goal_tolerance_m,
             **SAFETY_RUNTIME,
             "use_ssa": stack.uses_ssa,
@@ -366,6 +368,12 @@ def safety_params(
     )
 
 
+def staleness_params(flat: Mapping[str, Value]) -> StalenessParams:
+    """The safety node's staleness timeouts from its ``staleness.*`` parameters."""
+    d = StackParams.for_scenario(get_scenario(DEFAULT_SCENARIO))
+    return rebuild(d.staleness, flat, "safety", "staleness.")
+
+
 def goal_of(flat: Mapping[str, Value], node: str) -> tuple[float, float] | None:
     """The goal a node starts with: from its parameters, or ``None`` to wait for ``/goal_pose``."""
     source = flat.get("goal_source", "topic")
@@ -401,6 +409,7 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
         goal_of(flat, node)
     elif node == "safety":
         safety_params(flat)
+        staleness_params(flat)
         goal_of(flat, node)
         if number(flat, "control_period_s", node) <= 0:
             raise ParameterError(node, "control_period_s", "must be > 0")

@@ -17,11 +17,14 @@ safety:
       d_min_m: 0.1
       k: 0.1
       eta: 0.5
+    staleness:
+      plan_timeout_s: 1.0
+      odom_timeout_s: 0.5
+      scan_timeout_s: 0.5
     goal_tolerance_m: 0.02
     publish_stamped_cmd: false
     use_ssa: true
     control_period_s: 0.1
-    input_timeout_s: 0.5
     odom_wait_s: 0.05
     stats_file: ''
     goal_source: topic
