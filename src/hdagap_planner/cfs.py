@@ -48,6 +48,10 @@ class CFSParams:
             are left out of that step's constraints.
         slack_weight: quadratic penalty on the per-step slack, in the solver's units.
         slack_linear_weight: linear penalty on the per-step slack (an exact-penalty term).
+        max_iter: OSQP's iteration limit per solve. A solve that stops short of a solution
+            (any status but solved / solved inaccurate), raises, or returns non-finite values
+            fails the optimisation: :attr:`CFSResult.solved` is ``False`` and the planner
+            falls back to the DAGap reference trajectory (counted as ``cfs_failed``).
     """
 
     iterations: int = 1
@@ -56,6 +60,7 @@ class CFSParams:
     constraint_range_m: float = 0.1
     slack_weight: float = 1.0e2
     slack_linear_weight: float = 1.0e3
+    max_iter: int = 4000
 
 
 @dataclass(frozen=True)
@@ -160,18 +165,11 @@ class CFSOptimizer:
             )
             lo = np.concatenate([lower, self._fixed_lower])
             hi = np.concatenate([np.full(m, np.inf), self._fixed_upper])
-            solver = osqp.OSQP()
-            solver.setup(
-                self._p, q, a_all, lo, hi,
-                verbose=False, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000, polishing=True,
-            )
             rel = (iterate[1:] - x0) / scale
-            solver.warm_start(x=np.concatenate([rel[:, 0], rel[:, 1], np.zeros(n)]))
-            res = solver.solve(raise_error=False)
-            if res.info.status_val not in _ACCEPTED:
+            z = self._solve(q, a_all, lo, hi, np.concatenate([rel[:, 0], rel[:, 1], np.zeros(n)]))
+            if z is None:
                 solved = False
                 break
-            z = res.x
             iterate = np.vstack([x0, x0 + scale * np.column_stack([z[:n], z[n : 2 * n]])])
         ref_cost, smooth_cost = self.cost_terms(iterate, reference_m)
         return CFSResult(
@@ -181,6 +179,25 @@ class CFSOptimizer:
             max_violation_m=max_violation(iterate, centers_xy_m, d_safe_m),
             solved=solved,
         )
+
+    def _solve(
+        self, q: FloatArray, a: sp.csc_matrix, lo: FloatArray, hi: FloatArray, start: FloatArray
+    ) -> FloatArray | None:
+        """One QP solve from a warm start: the solution, or ``None`` if OSQP did not find one
+        (including data it refuses: an infinite safe distance makes a lower bound of +inf)."""
+        solver = osqp.OSQP()
+        try:
+            solver.setup(
+                self._p, q, a, lo, hi, verbose=False, eps_abs=1e-5, eps_rel=1e-5,
+                max_iter=self.params.max_iter, polishing=True,
+            )
+            solver.warm_start(x=start)
+            res = solver.solve(raise_error=False)
+        except osqp.OSQPException:
+            return None
+        if res.info.status_val not in _ACCEPTED or not np.all(np.isfinite(res.x)):
+            return None
+        return np.asarray(res.x)
 
     def _safety_rows(
         self, iterate: FloatArray, centers: FloatArray, d_safe: FloatArray

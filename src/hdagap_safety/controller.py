@@ -17,7 +17,8 @@ from hdagap_safety.reference import ReferenceController, ReferenceParams
 from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams
 
 COUNTER_NAMES = ("steps", "modified", "infeasible", "no_plan", "goal_stop")
-"""Counters kept by :class:`SafetyController` (all present from the start, at 0)."""
+"""Counters kept by :class:`SafetyController` (all present from the start, at 0; also
+``ignored_tracks`` once a track is ignored)."""
 
 
 class SafetyController:
@@ -28,7 +29,8 @@ class SafetyController:
             reference brakes. May be reassigned when a new goal arrives.
         goal_tolerance_m: radius of the goal stop, m.
         counters: ``steps``, ``modified`` (SSA changed the control), ``infeasible`` (no control
-            met every safety constraint), ``no_plan`` (braked for lack of a plan), ``goal_stop``.
+            met every safety constraint), ``no_plan`` (braked for lack of a plan), ``goal_stop``,
+            ``ignored_tracks`` (tracks with a non-finite position or velocity, left out).
     """
 
     def __init__(
@@ -101,4 +103,6 @@ class SafetyController:
             self.counters.incr("modified")
         if info.infeasible:
             self.counters.incr("infeasible")
+        if info.n_ignored:
+            self.counters.incr("ignored_tracks", info.n_ignored)
         return self.model.command_from_control(state, u, dt_s), info

@@ -80,6 +80,8 @@ class SSAInfo:
         max_phi: largest safety index over all agents, m^2 (``-inf`` with no agents).
         max_violation: by how much the worst active constraint is still exceeded, i.e.
             ``max_j (phi_dot_j + eta phi_j)``, m^2/s; 0 when feasible.
+        n_ignored: agents left out because their position or velocity is not finite (no
+            constraint can be formed from them).
     """
 
     modified: bool
@@ -87,6 +89,7 @@ class SSAInfo:
     n_active: int
     max_phi: float
     max_violation: float = 0.0
+    n_ignored: int = 0
 
 
 def safety_index(rel_pos: FloatArray, rel_vel: FloatArray, d_min: float, k: float) -> FloatArray:
@@ -182,18 +185,23 @@ class SSAFilter:
         lo, hi = self.model.control_bounds(state, dt_s)
         u_ref = np.asarray(u_ref, dtype=float)
         u_clipped = np.clip(u_ref, lo, hi)
+        agents_xy = np.asarray(agents_xy, dtype=float).reshape(-1, 2)
+        agents_vel = np.asarray(agents_vel, dtype=float).reshape(-1, 2)
+        finite = np.isfinite(agents_xy).all(axis=1) & np.isfinite(agents_vel).all(axis=1)
+        n_ignored = int(np.count_nonzero(~finite))
+        agents_xy, agents_vel = agents_xy[finite], agents_vel[finite]
         if len(agents_xy) == 0:
-            return u_clipped, SSAInfo(False, False, 0, -math.inf)
+            return u_clipped, SSAInfo(False, False, 0, -math.inf, n_ignored=n_ignored)
 
         p = self.params
-        rel_pos = state.position - np.asarray(agents_xy, dtype=float)
-        rel_vel = state.velocity - np.asarray(agents_vel, dtype=float)
+        rel_pos = state.position - agents_xy
+        rel_vel = state.velocity - agents_vel
         phi = safety_index(rel_pos, rel_vel, p.d_min_m, p.k)
         max_phi = float(np.max(phi))
         active = phi >= 0.0
         n_active = int(np.count_nonzero(active))
         if n_active == 0:
-            return u_clipped, SSAInfo(False, False, 0, max_phi)
+            return u_clipped, SSAInfo(False, False, 0, max_phi, n_ignored=n_ignored)
 
         lf, lg = safety_index_lie_derivatives(
             rel_pos[active], rel_vel[active], self.model.control_matrix(state), p.k
@@ -201,5 +209,5 @@ class SSAFilter:
         solution = solve_box_qp_2d(u_ref, self.weights, lo, hi, lg, -p.eta * phi[active] - lf)
         modified = bool(np.max(np.abs(solution.u - u_clipped)) > _MODIFIED_TOL)
         return solution.u, SSAInfo(
-            modified, not solution.feasible, n_active, max_phi, solution.max_violation
+            modified, not solution.feasible, n_active, max_phi, solution.max_violation, n_ignored
         )

@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from hdagap_bringup.stack import PlanningCore
+from hdagap_msgs_py.types import RobotState, SafeDistances, empty_tracks
 from hdagap_planner.cfs import CFSOptimizer, CFSParams, max_violation
+from hdagap_planner.planner import PlannerParams
+from hdagap_planner.schedule import ScheduleParams
 
 N = 30
 REACH = 0.002
@@ -86,3 +92,42 @@ def test_cost_terms_match_their_definition():
     assert ref_cost == pytest.approx(10 * np.sum(err**2) + 10 * np.sum(acc**2))
     vel, acc_t = np.diff(traj, axis=0), np.diff(traj, n=2, axis=0)
     assert smooth_cost == pytest.approx(np.sum(vel**2) + 0.1 * np.sum(acc_t**2))
+
+
+def _blocked_case() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A straight reference through a static agent 3 cm ahead."""
+    ref = _straight(np.array([1.0, 0.0]))
+    centers = np.tile(np.array([[0.03, 0.001]]), (N + 1, 1, 1))
+    return ref, centers, np.full((N + 1, 1), 0.02)
+
+
+@pytest.mark.parametrize("d_safe_m", [None, np.inf])
+def test_failed_solve_is_reported_and_keeps_the_reference(d_safe_m):
+    ref, centers, d_safe = _blocked_case()
+    if d_safe_m is None:
+        # One OSQP iteration cannot solve the problem: status "maximum iterations reached".
+        params = CFSParams(reach_m=REACH, max_iter=1)
+    else:
+        # An infinite safe distance is a lower bound of +inf, which OSQP refuses at setup.
+        params, d_safe = CFSParams(reach_m=REACH), np.full_like(d_safe, d_safe_m)
+    res = CFSOptimizer(N, params).optimize(ref, centers, d_safe)
+    assert not res.solved
+    np.testing.assert_array_equal(res.positions_m, ref)
+    assert CFSOptimizer(N, CFSParams(reach_m=REACH)).optimize(*_blocked_case()).solved
+
+
+def test_planner_falls_back_to_the_reference_and_counts_cfs_failed():
+    tracks = empty_tracks(2)
+    tracks["x"], tracks["y"] = [0.0, 0.05], [0.06, 0.07]
+    safe = SafeDistances(0.0, 0.1, tracks["id"], np.full((2, N + 6), 0.03), N)
+    base = PlannerParams()
+    failing = replace(base, cfs=replace(base.cfs, max_iter=1))
+    core = PlanningCore(failing, ScheduleParams(latency_steps=0), goal_xy_m=(0.0, 1.0))
+    result = core.step(0.0, RobotState(0.0, 0.0, 0.0, 0.0, 0.0), tracks, safe)
+    assert result is not None and result.cfs_failed
+    np.testing.assert_array_equal(result.chosen, result.reference)
+    assert core.counters.values["cfs_failed"] == 1
+    good = PlanningCore(base, ScheduleParams(latency_steps=0), goal_xy_m=(0.0, 1.0))
+    ok = good.step(0.0, RobotState(0.0, 0.0, 0.0, 0.0, 0.0), tracks, safe)
+    assert ok is not None and not ok.cfs_failed
+    assert "cfs_failed" not in good.counters.values

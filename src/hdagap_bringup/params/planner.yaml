@@ -35,6 +35,7 @@ planner:
         constraint_range_m: 0.1
         slack_weight: 100.0
         slack_linear_weight: 1000.0
+        max_iter: 4000
     schedule:
       replan_period_steps: 5
       latency_steps: 5
