@@ -2,8 +2,8 @@
 
 Random scans mix agent returns with NaN, +-inf, negative, out-of-range values, random beam counts
 and fields of view (partial, full, overlapping). Whatever comes in, the tracking core gives finite
-tracks, no more than the beams it has seen, the planner finite plans, and the command stays finite and
-within the robot's limits.
+tracks, no more than the beams it has seen, the planner finite plans, and the command stays
+finite and within the robot's limits.
 """
 
 from __future__ import annotations

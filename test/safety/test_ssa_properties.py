@@ -73,5 +73,6 @@ def test_filtered_control_stays_in_the_box(
         assert abs(cmd.angular_z_radps) <= LIMITS.yaw_rate_max_radps + TOL
     else:
         c, s = math.cos(yaw), math.sin(yaw)
-        world = (c * cmd.linear_x_mps - s * cmd.linear_y_mps, s * cmd.linear_x_mps + c * cmd.linear_y_mps)
+        forward, left = cmd.linear_x_mps, cmd.linear_y_mps
+        world = (c * forward - s * left, s * forward + c * left)
         assert max(abs(world[0]), abs(world[1])) <= LIMITS.v_max_mps + TOL
