@@ -173,7 +173,7 @@ class PlanningCore:
         goal_xy_m: the goal in ``odom`` (m), or ``None`` until one is known.
         active_plan: the plan steering the robot at the last step.
         last_result: the latest plan that took over, with what explains it.
-        counters: ``plans``, ``straight_line``, ``no_open_gap``, ``cfs_failed``.
+        counters: ``plans``, ``straight_line``, ``no_open_gap``, ``cfs_failed``, ``time_reset``.
         timings_s: ``dagap``, ``cfs`` and ``plan`` compute times per plan, s.
     """
 
@@ -195,6 +195,13 @@ class PlanningCore:
         self.last_result: PlanResult | None = None
         self.counters = Counters()
         self.timings_s: dict[str, list[float]] = {"dagap": [], "cfs": [], "plan": []}
+
+    def reset(self) -> None:
+        """Forget the schedule and the plans (the clock jumped back: they belong to another
+        timeline); the goal stays."""
+        self.schedule.reset()
+        self.active_plan = self.pending = None
+        self.counters.incr("time_reset")
 
     def step_index(self, stamp_s: float) -> int:
         """The control step of a time on the plan's clock."""

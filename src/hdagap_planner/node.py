@@ -6,7 +6,8 @@ schedule says a plan is due, the safe distances of that stamp, then runs
 (``latency_steps`` after its tracks); the safety node adopts it then. With ``lockstep`` the node
 also reports each handled stamp on :data:`~hdagap_bringup.graph.PLANNER_DONE_TOPIC`, after the
 plan, so that the lockstep simulator does not run ahead of planning; tracks of a stamp already
-handled (the simulator repeating a step) get the same answer again.
+handled (the simulator repeating a step) get the same answer again; tracks stamped before the
+last (the clock jumped back: a bag looping) restart the planning schedule.
 """
 
 from __future__ import annotations
@@ -73,10 +74,17 @@ class PlannerNode(GraphNode):
 
     def on_tracks(self, msg: PointCloud2) -> None:
         stamp_ns = codecs.table_stamp_ns(msg)
-        if self.last is not None and stamp_ns <= self.last[0]:
-            if stamp_ns == self.last[0]:
-                self.answer(stamp_ns, self.last[1])
+        if self.last is not None and stamp_ns == self.last[0]:
+            self.answer(stamp_ns, self.last[1])
             return
+        if self.last is not None and stamp_ns < self.last[0]:
+            self.get_logger().warn(
+                f"tracks stamped {s_from_ns(self.last[0] - stamp_ns):.3f} s before the last: "
+                "the clock jumped back, planning starts afresh"
+            )
+            self.core.reset()
+            self.last = None
+            self.safe = {ns: m for ns, m in self.safe.items() if ns <= stamp_ns}
         if self.tracks is not None:
             self.dropped_tracks += 1
         self.tracks = (stamp_ns, codecs.decode_tracks(msg), time.monotonic())

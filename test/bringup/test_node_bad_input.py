@@ -1,4 +1,4 @@
-"""The tracking and safety nodes on bad messages and stale inputs, in this process.
+"""The tracking, planner and safety nodes on bad messages and stale inputs, in this process.
 
 The nodes are built on a free ROS domain and their callbacks are called directly with the
 messages (no transport is needed to test what a node does with what it receives); what they
@@ -21,9 +21,11 @@ from sensor_msgs.msg import LaserScan
 from hdagap_bringup.orchestrator import free_domain_id
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.types import LaserScanData, Plan, RobotState, empty_tracks
+from hdagap_planner.node import PlannerNode
 from hdagap_safety.node import SafetyNode
 from hdagap_sim.lidar import cast_scan
 from hdagap_tracking.node import TrackingNode
+from hdagap_tracking.uncertainty import UncertaintyParams, robust_safe_distances
 
 
 @pytest.fixture
@@ -104,5 +106,30 @@ def test_safety_node_brakes_when_the_tracks_stop(ros: None) -> None:
         assert all(c.angular.z == 0.0 for c in ramp)
         counters = node.statistics()["counters"]
         assert counters["stale_scan"] == 1 and counters["stale_stop_steps"] == 2
+    finally:
+        node.destroy_node()
+
+
+def test_planner_node_plans_again_after_the_clock_jumps_back(ros: None) -> None:
+    node = PlannerNode()
+    try:
+        plans = _capture(node, "plan_pub")
+        node.on_goal(codecs.encode_goal((0.0, 1.0), 0))
+        analysis = UncertaintyParams(horizon_steps=35, dt_s=0.1)
+        for k in [*range(1, 8), 1, 2]:  # a bag loop after step 7
+            stamp = k * 100_000_000
+            node.odometry.add(RobotState(0.0, -0.9, 0.0, 0.0, 0.0, stamp / 1e9))
+            tracks = empty_tracks()
+            node.on_safe_distances(
+                codecs.encode_safe_distances(
+                    robust_safe_distances(tracks, analysis, stamp / 1e9), stamp
+                )
+            )
+            node.on_tracks(codecs.encode_tracks(tracks, stamp))
+            node.poll()
+        # Plans start at steps 1 and 6 (every 5 steps), and at step 1 again after the loop.
+        starts = [round(codecs.ns_of(p.header.stamp) / 1e8) - 5 for p in plans]
+        assert starts == [1, 6, 1]
+        assert node.core.counters.values["time_reset"] == 1
     finally:
         node.destroy_node()
