@@ -79,7 +79,7 @@ class TrackingNode(GraphNode):
             if self.limiter.allow(cause, time.monotonic()):
                 self.get_logger().warn(
                     f"scan at {scan.stamp_s:.3f} s: {cause}: {TRACKING_CAUSES[cause]} "
-                    f"(warned at most every {WARN_PERIOD_S:.0f} s; counted in scan.{cause})"
+                    f"(each one counted; warned at most every {WARN_PERIOD_S:.0f} s)"
                 )
         msg = codecs.encode_tracks(tracks, stamp_ns)
         self.tracks_pub.publish(msg)
