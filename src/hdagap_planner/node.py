@@ -58,6 +58,7 @@ class PlannerNode(GraphNode):
         self.safe: dict[int, PointCloud2] = {}
         self.last: tuple[int, Path | None] | None = None
         self.dropped_tracks = 0
+        self.rejected_tables = 0
         self.plan_pub = self.publisher(Path, PLAN)
         self.markers_pub = (
             self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
@@ -85,9 +86,19 @@ class PlannerNode(GraphNode):
             self.core.reset()
             self.last = None
             self.safe = {ns: m for ns, m in self.safe.items() if ns <= stamp_ns}
+        try:
+            tracks = codecs.decode_tracks(msg)
+        except ValueError as err:
+            self.reject(f"track table rejected: {err}")
+            return
         if self.tracks is not None:
             self.dropped_tracks += 1
-        self.tracks = (stamp_ns, codecs.decode_tracks(msg), time.monotonic())
+        self.tracks = (stamp_ns, tracks, time.monotonic())
+
+    def reject(self, why: str) -> None:
+        """Drop a table that is not what its topic carries (counted, warned every 10 s)."""
+        self.rejected_tables += 1
+        self.get_logger().warn(why, throttle_duration_sec=10.0)
 
     def on_safe_distances(self, msg: PointCloud2) -> None:
         self.safe[codecs.table_stamp_ns(msg)] = msg
@@ -126,7 +137,12 @@ class PlannerNode(GraphNode):
                         throttle_duration_sec=5.0,
                     )
                 return
-            safe = codecs.decode_safe_distances(msg, self.dt_s)
+            try:
+                safe = codecs.decode_safe_distances(msg, self.dt_s)
+            except ValueError as err:
+                del self.safe[stamp_ns]
+                self.reject(f"safe-distance table rejected: {err}")
+                return
         self.tracks = None
         self.safe = {ns: m for ns, m in self.safe.items() if ns > stamp_ns}
         result = self.core.step(stamp_s, odom, tracks, safe)
@@ -157,6 +173,7 @@ class PlannerNode(GraphNode):
         t = self.core.timings_s
         counters = dict(self.core.counters.values)
         counters["planner_dropped_tracks"] = self.dropped_tracks
+        counters["planner_rejected_tables"] = self.rejected_tables
         return {
             "timings_s": {"dagap": t["dagap"], "cfs": t["cfs"], "plan_total": t["plan"]},
             "counters": counters,

@@ -114,7 +114,10 @@ class HDAGapPlanner:
         xy = np.column_stack([tracks["x"], tracks["y"]]) if len(tracks) else np.zeros((0, 2))
         vel = np.column_stack([tracks["vx"], tracks["vy"]]) if len(tracks) else np.zeros((0, 2))
         offset_s = start_time_s - tracks_stamp_s
-        near = np.hypot(*(xy + vel * offset_s - origin_xy_m).T) < p.consider_range_m
+        # A track whose state is not finite says nowhere in particular: it is left out.
+        finite = np.isfinite(xy).all(axis=1) & np.isfinite(vel).all(axis=1)
+        xy, vel = np.where(finite[:, None], xy, np.inf), np.where(finite[:, None], vel, 0.0)
+        near = finite & (np.hypot(*(xy + vel * offset_s - origin_xy_m).T) < p.consider_range_m)
         xy, vel, ids = xy[near], vel[near], tracks["id"][near]
         if p.mode == "sgap":
             centers = np.broadcast_to(xy, (n + 1, len(xy), 2)).copy()

@@ -104,12 +104,15 @@ def robust_safe_distances(
     t = params.dt_s * np.arange(n_steps + 1)
     f = kalman.transition_matrix(t)
     # (tracks, steps, 4, 4): Sigma_i = F(t_i) Sigma_0 F(t_i)^T + Q(t_i).
-    sigma = (
-        f[None] @ tracks["cov"][:, None] @ np.swapaxes(f, -1, -2)[None]
-        + kalman.process_noise(t, params.process_noise_q_m2ps3)[None]
-    )
-    spread = position_bound_m(sigma[..., :2, :2], chi_square_bound(params.epsilon))
-    uncapped = params.r_ins_m + spread
+    with np.errstate(invalid="ignore"):
+        sigma = (
+            f[None] @ tracks["cov"][:, None] @ np.swapaxes(f, -1, -2)[None]
+            + kalman.process_noise(t, params.process_noise_q_m2ps3)[None]
+        )
+        spread = position_bound_m(sigma[..., :2, :2], chi_square_bound(params.epsilon))
+    # A covariance that is not finite bounds nothing: such a track gets the upper bound, and
+    # asks for a replan at once.
+    uncapped = np.where(np.isfinite(spread), params.r_ins_m + spread, np.inf)
     reached = np.any(uncapped >= params.d_safe_max_m, axis=0)
     replan_step = int(np.argmax(reached)) if np.any(reached) else n_steps
     return SafeDistances(

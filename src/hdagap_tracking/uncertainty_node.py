@@ -1,7 +1,8 @@
 """Uncertainty node: ``/hdagap/tracks`` -> ``/hdagap/safe_distances`` (paper algorithm 2).
 
 For every track table, the robust safe distance of each track at each horizon step and the
-replan step ``k``, stamped with the tracks' time.
+replan step ``k``, stamped with the tracks' time. A table that is not a track table is
+dropped, counted and warned about (at most every 10 s).
 """
 
 from __future__ import annotations
@@ -24,18 +25,28 @@ class UncertaintyNode(GraphNode):
         super().__init__("uncertainty", default_parameters("uncertainty"))
         self.analysis = uncertainty_params(self.params)
         self.timings_s: dict[str, list[float]] = {"uncertainty": []}
+        self.rejected_tracks = 0
         self.safe_pub = self.publisher(PointCloud2, SAFE_DISTANCES)
         self.subscribe(PointCloud2, TRACKS, self.on_tracks)
 
     def on_tracks(self, msg: PointCloud2) -> None:
         stamp_ns = codecs.table_stamp_ns(msg)
+        try:
+            tracks = codecs.decode_tracks(msg)
+        except ValueError as err:
+            self.rejected_tracks += 1
+            self.get_logger().warn(f"track table rejected: {err}", throttle_duration_sec=10.0)
+            return
         c0 = time.perf_counter()
-        safe = robust_safe_distances(codecs.decode_tracks(msg), self.analysis, s_from_ns(stamp_ns))
+        safe = robust_safe_distances(tracks, self.analysis, s_from_ns(stamp_ns))
         self.timings_s["uncertainty"].append(time.perf_counter() - c0)
         self.safe_pub.publish(codecs.encode_safe_distances(safe, stamp_ns))
 
     def statistics(self) -> dict[str, Any]:
-        return {"timings_s": self.timings_s, "counters": {}}
+        return {
+            "timings_s": self.timings_s,
+            "counters": {"uncertainty_rejected_tracks": self.rejected_tracks},
+        }
 
 
 def main() -> int:

@@ -9,15 +9,18 @@ finite and within the robot's limits.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from hdagap_bringup.stack import NavigationStack, StackParams, TrackingCore
-from hdagap_msgs_py.types import LaserScanData, RobotState
+from hdagap_bringup.stack import NavigationStack, PlanningCore, StackParams, TrackingCore
+from hdagap_msgs_py.types import LaserScanData, RobotState, empty_tracks
 from hdagap_sim.scenarios import get_scenario
+from hdagap_tracking.uncertainty import robust_safe_distances
 
 SCENARIO = get_scenario("paper-20")
 SPECIAL = st.sampled_from([math.nan, math.inf, -math.inf, -0.05, 0.0, 1e9, 0.5])
@@ -107,3 +110,38 @@ def test_planning_and_safety_take_any_scan(sequence: list[LaserScanData], model:
 def _tracking_params():  # type: ignore[no-untyped-def]
     params = StackParams.for_scenario(SCENARIO)
     return params.detector, params.tracker
+
+
+finite_or_not = st.one_of(
+    st.floats(-0.3, 0.3), st.sampled_from([math.nan, math.inf, -math.inf, 1e300])
+)
+
+
+# Velocities of 1e300 m/s overflow to inf in the predictions, which then lie nowhere near.
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@settings(max_examples=50, deadline=None)
+@given(
+    table=hnp.arrays(np.float64, st.tuples(st.integers(0, 10), st.just(5)), elements=finite_or_not),
+    variance=st.sampled_from([1e-6, 1e-3, math.nan, math.inf]),
+)
+def test_planning_takes_any_track_table(table: np.ndarray, variance: float) -> None:
+    """Tracks as they may arrive on the wire: any values, near the robot or not."""
+    params = StackParams.for_scenario(SCENARIO)
+    tracks = empty_tracks(len(table))
+    tracks["id"] = np.arange(len(table))
+    for i, name in enumerate(("x", "y", "vx", "vy", "radius")):
+        tracks[name] = table[:, i]
+    tracks["y"] -= 0.9  # around the robot
+    tracks["cov"][:, range(4), range(4)] = variance
+    safe = robust_safe_distances(tracks, params.uncertainty, 0.0)
+    assert np.isfinite(safe.d_safe_m).all()
+    core = PlanningCore(params.planner, replace(params.schedule, latency_steps=0), (0.3, 0.9))
+    result = core.step(0.0, RobotState(0.0, -0.9, 1.0, 0.0, 0.0), tracks, safe)
+    assert result is not None
+    assert np.isfinite(result.plan.positions_m).all()
+    # CFS bounds each step by an octagon (half-width reach_fraction * v_max * dt), whose
+    # corners lie 1 / cos(pi / 8) further out; OSQP meets rows to eps_abs in reach units.
+    reach = params.planner.v_max_mps * params.planner.dt_s
+    corner = params.planner.cfs.reach_fraction * reach / math.cos(math.pi / 8)
+    steps = np.linalg.norm(np.diff(result.plan.positions_m, axis=0), axis=1)
+    assert steps.max(initial=0.0) <= max(reach, corner) + 1e-4 * reach  # OSQP tolerance

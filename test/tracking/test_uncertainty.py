@@ -290,3 +290,15 @@ def test_invalid_parameters_are_rejected(field: str, value: float) -> None:
     # The message lists the offending fields before repeating the whole dataclass.
     with pytest.raises(ValueError, match=rf"parameter\(s\) {re.escape(field)} in "):
         UncertaintyParams(**{field: value})
+
+
+def test_non_finite_covariance_gets_the_upper_bound_and_a_replan() -> None:
+    params = UncertaintyParams(horizon_steps=35, dt_s=0.1)
+    covs = np.repeat(np.eye(4)[None] * 1e-6, 3, axis=0)
+    covs[1, 0, 0] = np.nan
+    covs[2, 2, 2] = np.inf
+    safe = robust_safe_distances(track_table(covs), params, 0.0)
+    assert np.isfinite(safe.d_safe_m).all()
+    np.testing.assert_array_equal(safe.d_safe_m[1:], params.d_safe_max_m)
+    assert safe.d_safe_m[0, 0] < params.d_safe_max_m
+    assert safe.replan_step == 0
