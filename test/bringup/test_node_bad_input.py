@@ -21,6 +21,7 @@ from sensor_msgs.msg import LaserScan
 from hdagap_bringup.orchestrator import free_domain_id
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.types import LaserScanData, Plan, RobotState, empty_tracks
+from hdagap_msgs_py.wire import s_from_ns
 from hdagap_planner.node import PlannerNode
 from hdagap_safety.node import SafetyNode
 from hdagap_sim.lidar import cast_scan
@@ -88,10 +89,12 @@ def test_safety_node_brakes_when_the_tracks_stop(ros: None) -> None:
     try:
         commands = _capture(node, "cmd_pub")
         now = node.get_clock().now().nanoseconds
-        node.core.offer(Plan(now / 1e9, 0.1, np.arange(31)[:, None] * np.array([0.002, 0.0])))
+        plan = np.arange(31)[:, None] * np.array([0.002, 0.0])
+        node.core.offer(Plan(s_from_ns(now), 0.1, plan))
         for k in range(3):
             stamp = now + k * 100_000_000
-            state = RobotState(0.0, 0.0, 0.0, 0.02, 0.0, stamp / 1e9)
+            # Seconds as the codecs make them (int / int, correctly rounded: not stamp / 1e9).
+            state = RobotState(0.0, 0.0, 0.0, 0.02, 0.0, s_from_ns(stamp))
             node.odometry.add(state)
             node.on_tracks(codecs.encode_tracks(empty_tracks(), stamp))
             node.poll()
@@ -118,11 +121,11 @@ def test_planner_node_plans_again_after_the_clock_jumps_back(ros: None) -> None:
         analysis = UncertaintyParams(horizon_steps=35, dt_s=0.1)
         for k in [*range(1, 8), 1, 2]:  # a bag loop after step 7
             stamp = k * 100_000_000
-            node.odometry.add(RobotState(0.0, -0.9, 0.0, 0.0, 0.0, stamp / 1e9))
+            node.odometry.add(RobotState(0.0, -0.9, 0.0, 0.0, 0.0, s_from_ns(stamp)))
             tracks = empty_tracks()
             node.on_safe_distances(
                 codecs.encode_safe_distances(
-                    robust_safe_distances(tracks, analysis, stamp / 1e9), stamp
+                    robust_safe_distances(tracks, analysis, s_from_ns(stamp)), stamp
                 )
             )
             node.on_tracks(codecs.encode_tracks(tracks, stamp))
