@@ -278,7 +278,7 @@ class SafetyCore:
         last_command: the last command returned.
         newly_stale: the inputs that became stale at the last call (to report once).
         counters: ``ssa_modified``, ``ssa_infeasible``, ``stale_stop_steps`` (blind braking
-            commands), ``time_reset``, and the staleness episodes.
+            commands), ``time_reset``, ``rejected_plans``, and the staleness episodes.
         timings_s: ``ssa`` compute time per control step, s.
     """
 
@@ -321,7 +321,20 @@ class SafetyCore:
         self.controller.goal_xy = goal_xy_m
 
     def offer(self, plan: Plan) -> None:
-        """A new plan: it is adopted at the first step at or after its stamp."""
+        """A new plan: it is adopted at the first step at or after its stamp.
+
+        A plan with a waypoint, stamp or step that is not finite (or a step <= 0) cannot be
+        followed: it is dropped and counted (``rejected_plans``), and the active one stays.
+        """
+        usable = (
+            math.isfinite(plan.stamp_s)
+            and math.isfinite(plan.dt_s)
+            and plan.dt_s > 0
+            and bool(np.isfinite(plan.positions_m).all())
+        )
+        if not usable:
+            self._counters.incr("rejected_plans")
+            return
         self._waiting.append(plan)
         self._waiting.sort(key=lambda p: p.stamp_s)
 

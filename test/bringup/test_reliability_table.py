@@ -222,6 +222,21 @@ def safety_rows() -> list[Row]:
     )
 
     core = _safety()
+    core.offer(_straight_plan(0.0))
+    core.step(0.1, _moving(0.1), empty_tracks())
+    holed = _straight_plan(0.2).positions_m.copy()
+    holed[5] = math.nan
+    core.offer(Plan(0.2, DT, holed))
+    cmd = core.step(0.2, _moving(0.2), empty_tracks())
+    rows.append(
+        (
+            "a plan with a NaN waypoint",
+            ", ".join(f"`{k}`" for k in core.counters.values),
+            f"not adopted; the previous plan is followed ({cmd.linear_x_mps:.3f} m/s)",
+        )
+    )
+
+    core = _safety()
     core.offer(_straight_plan(10.0))
     core.step(10.0, _moving(10.0), empty_tracks())
     core.step(0.0, _moving(0.0, 0.0), empty_tracks())

@@ -139,3 +139,19 @@ def test_clock_jumping_back_drops_the_plans() -> None:
     # The old timeline's waiting plan is gone too: at 10.5 of the new one nothing takes over.
     core.step(10.5, _state(10.5, speed=0.0), empty_tracks())
     assert core.active_plan is None
+
+
+def test_plans_that_cannot_be_followed_are_rejected() -> None:
+    core = _core()
+    core.offer(_plan(0.0))
+    core.step(0.1, _state(0.1), empty_tracks())
+    good = core.active_plan
+    holed = _plan(0.2).positions_m.copy()
+    holed[3, 1] = math.nan
+    core.offer(Plan(0.2, DT, holed))
+    core.offer(Plan(0.2, 0.0, _plan(0.2).positions_m))
+    core.offer(Plan(math.inf, DT, _plan(0.2).positions_m))
+    cmd = core.step(0.2, _state(0.2), empty_tracks())
+    assert core.active_plan is good
+    assert math.isfinite(cmd.linear_x_mps) and cmd.linear_x_mps == pytest.approx(0.02)
+    assert core.counters.values["rejected_plans"] == 3
