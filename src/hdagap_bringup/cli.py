@@ -50,6 +50,7 @@ from hdagap_bringup.graph import (
     planner_params,
     safety_params,
     scenario_of,
+    staleness_params,
     tracking_params,
     uncertainty_params,
 )
@@ -699,6 +700,7 @@ def bench_stack_params(scenario: Scenario, mode: str, files: Sequence[Path]) -> 
         schedule=schedule,
         reference=reference,
         ssa=ssa,
+        staleness=staleness_params(merged["safety"]),
         goal_tolerance_m=number(merged["safety"], "goal_tolerance_m", "safety"),
     )
 

@@ -6,7 +6,8 @@ schedule says a plan is due, the safe distances of that stamp, then runs
 (``latency_steps`` after its tracks); the safety node adopts it then. With ``lockstep`` the node
 also reports each handled stamp on :data:`~hdagap_bringup.graph.PLANNER_DONE_TOPIC`, after the
 plan, so that the lockstep simulator does not run ahead of planning; tracks of a stamp already
-handled (the simulator repeating a step) get the same answer again.
+handled (the simulator repeating a step) get the same answer again; tracks stamped before the
+last (the clock jumped back: a bag looping) restart the planning schedule.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ class PlannerNode(GraphNode):
         self.safe: dict[int, PointCloud2] = {}
         self.last: tuple[int, Path | None] | None = None
         self.dropped_tracks = 0
+        self.rejected_tables = 0
         self.plan_pub = self.publisher(Path, PLAN)
         self.markers_pub = (
             self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
@@ -75,13 +77,30 @@ class PlannerNode(GraphNode):
 
     def on_tracks(self, msg: PointCloud2) -> None:
         stamp_ns = codecs.table_stamp_ns(msg)
-        if self.last is not None and stamp_ns <= self.last[0]:
-            if stamp_ns == self.last[0]:
-                self.answer(stamp_ns, self.last[1])
+        if self.last is not None and stamp_ns == self.last[0]:
+            self.answer(stamp_ns, self.last[1])
+            return
+        if self.last is not None and stamp_ns < self.last[0]:
+            self.get_logger().warn(
+                f"tracks stamped {s_from_ns(self.last[0] - stamp_ns):.3f} s before the last: "
+                "the clock jumped back, planning starts afresh"
+            )
+            self.core.reset()
+            self.last = None
+            self.safe = {ns: m for ns, m in self.safe.items() if ns <= stamp_ns}
+        try:
+            tracks = codecs.decode_tracks(msg)
+        except ValueError as err:
+            self.reject(f"track table rejected: {err}")
             return
         if self.tracks is not None:
             self.dropped_tracks += 1
-        self.tracks = (stamp_ns, codecs.decode_tracks(msg), time.monotonic())
+        self.tracks = (stamp_ns, tracks, time.monotonic())
+
+    def reject(self, why: str) -> None:
+        """Drop a table that is not what its topic carries (counted, warned every 10 s)."""
+        self.rejected_tables += 1
+        self.get_logger().warn(why, throttle_duration_sec=10.0)
 
     def on_safe_distances(self, msg: PointCloud2) -> None:
         self.safe[codecs.table_stamp_ns(msg)] = msg
@@ -120,7 +139,12 @@ class PlannerNode(GraphNode):
                         throttle_duration_sec=5.0,
                     )
                 return
-            safe = codecs.decode_safe_distances(msg, self.dt_s)
+            try:
+                safe = codecs.decode_safe_distances(msg, self.dt_s)
+            except ValueError as err:
+                del self.safe[stamp_ns]
+                self.reject(f"safe-distance table rejected: {err}")
+                return
         self.tracks = None
         self.safe = {ns: m for ns, m in self.safe.items() if ns > stamp_ns}
         result = self.core.step(stamp_s, odom, tracks, safe)
@@ -151,6 +175,7 @@ class PlannerNode(GraphNode):
         t = self.core.timings_s
         counters = dict(self.core.counters.values)
         counters["planner_dropped_tracks"] = self.dropped_tracks
+        counters["planner_rejected_tables"] = self.rejected_tables
         return {
             "timings_s": {"dagap": t["dagap"], "cfs": t["cfs"], "plan_total": t["plan"]},
             "counters": counters,
