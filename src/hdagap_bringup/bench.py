@@ -4,6 +4,10 @@ Episode ``i`` of a run seeded ``s`` uses :func:`~hdagap_bringup.episode.episode_
 and planning latency is modelled in control steps, so the outcomes depend on the command line
 only, never on ``--workers`` or machine load. Compute times are measured, and are the only
 numbers that vary between runs.
+
+Policies: hdagap's ablations (:data:`~hdagap_planner.planner.MODES`: ``sgap`` — the static-gap
+planner — ``dagap``, ``dagap_cfs``, ``full``) and the peers (:data:`~hdagap_bringup.peers.PEERS`:
+``orca``, ``ssa_only``). ``all`` runs every policy, ``ablations`` hdagap's four only.
 """
 
 from __future__ import annotations
@@ -22,10 +26,23 @@ import numpy as np
 from tqdm import tqdm
 
 from hdagap_bringup.episode import episode_seed, run_episode
+from hdagap_bringup.peers import PEERS, PeerParams
 from hdagap_bringup.stack import TIMED_MODULES, StackParams
+from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import Scenario
 
 OUTCOMES = ("success", "collision", "timeout")
+POLICIES = (*MODES, *PEERS)
+"""Every policy the benchmark runs: hdagap's ablations, then the peers."""
+MODE_SETS = {"all": POLICIES, "ablations": MODES}
+"""``--mode`` values that run several policies."""
+
+
+def default_params(scenario: Scenario, mode: str) -> StackParams | PeerParams:
+    """A policy's parameters for a scenario: hdagap's stack for an ablation, else a peer's."""
+    if mode in PEERS:
+        return PeerParams.for_scenario(scenario, mode)
+    return StackParams.for_scenario(scenario, mode)
 
 
 @dataclass(frozen=True)
@@ -34,7 +51,7 @@ class _Task:
     mode: str
     index: int
     seed: int
-    params: StackParams
+    params: StackParams | PeerParams
 
 
 def _run_task(task: _Task) -> tuple[str, int, dict[str, Any], dict[str, list[float]]]:
@@ -73,7 +90,9 @@ def aggregate(episodes: list[dict[str, Any]], timings: dict[str, list[float]]) -
     report["mean_time_to_goal_s"] = float(np.mean(success_times)) if success_times else None
     report["min_separation"] = float(np.median(clearances)) if clearances else None
     report["min_separation_worst"] = float(np.min(clearances)) if clearances else None
-    report["timing_ms"] = {m: _percentiles_ms(timings.get(m, [])) for m in TIMED_MODULES}
+    # hdagap's modules always (empty for a peer), then whatever else a policy timed (``orca``).
+    modules = (*TIMED_MODULES, *sorted(set(timings) - set(TIMED_MODULES)))
+    report["timing_ms"] = {m: _percentiles_ms(timings.get(m, [])) for m in modules}
     report["counters"] = dict(sorted(counters.items()))
     report["per_episode"] = sorted(
         ({k: e[k] for k in ("index", "seed", "outcome", "steps", "min_clearance_m")} for e in episodes),
@@ -89,18 +108,17 @@ def run_benchmark(
     seed: int,
     workers: int = 1,
     progress: bool = True,
-    stack_params: Mapping[str, StackParams] | None = None,
+    stack_params: Mapping[str, StackParams | PeerParams] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Run ``episodes`` episodes per mode; returns one aggregated report per mode.
+    """Run ``episodes`` episodes per mode (any of ``POLICIES``); one aggregated report per mode.
 
-    ``stack_params`` maps a mode to the stack's parameters; by default
-    ``StackParams.for_scenario(scenario, mode)``.
+    ``stack_params`` maps a mode to its parameters; by default :func:`default_params`.
     """
     modes = list(modes)
-    chosen = {m: (stack_params or {}).get(m) or StackParams.for_scenario(scenario, m) for m in modes}
+    chosen = {m: (stack_params or {}).get(m) or default_params(scenario, m) for m in modes}
     tasks = [_Task(scenario, m, i, seed, chosen[m]) for m in modes for i in range(episodes)]
     per_mode: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
-    timings: dict[str, dict[str, list[float]]] = {m: {t: [] for t in TIMED_MODULES} for m in modes}
+    timings: dict[str, dict[str, list[float]]] = {m: {} for m in modes}
     bar = tqdm(total=len(tasks), desc=f"{scenario.name}", unit="ep", disable=not progress)
     counts = {o: 0 for o in OUTCOMES}
 
@@ -108,7 +126,7 @@ def run_benchmark(
         mode, _, summary, times = item
         per_mode[mode].append(summary)
         for k, v in times.items():
-            timings[mode][k].extend(v)
+            timings[mode].setdefault(k, []).extend(v)
         counts[summary["outcome"]] += 1
         bar.set_postfix(counts, refresh=False)
         bar.update()
@@ -132,7 +150,10 @@ def _pct(x: float) -> str:
 
 
 def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> str:
-    """Outcomes per mode, shaped like the paper's tables I and II, plus compute times."""
+    """Outcomes per mode, shaped like the paper's tables I and II, plus compute times.
+
+    The planning column is hdagap's ``plan_total``, or for ``orca`` its per-step ORCA solve.
+    """
     lines = [
         f"Scenario `{scenario.name}` ({scenario.n_agents} agents, {scenario.robot_model} robot)",
         "",
@@ -146,6 +167,9 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
         plan = r["timing_ms"]["plan_total"]
         ssa = r["timing_ms"]["ssa"]
         plan_s = f"{plan['median']:.2f} / {plan['p99']:.2f}" if plan["median"] is not None else "-"
+        orca = r["timing_ms"].get("orca")
+        if orca is not None and orca["median"] is not None:
+            plan_s = f"{orca['median']:.2f} / {orca['p99']:.2f} (orca)"
         ssa_s = f"{ssa['median']:.3f}" if ssa["median"] is not None else "-"
         lines.append(
             f"| {mode} | {r['episodes']} | {_pct(r['success_rate'])} | {_pct(r['collision_rate'])} "

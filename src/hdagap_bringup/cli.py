@@ -25,8 +25,11 @@ from typing import Any
 import numpy as np
 
 from hdagap_bringup.bench import (
+    MODE_SETS,
+    POLICIES,
     aggregate,
     build_report,
+    default_params,
     markdown_table,
     run_benchmark,
     write_json,
@@ -46,6 +49,7 @@ from hdagap_bringup.graph import (
     tracking_params,
     uncertainty_params,
 )
+from hdagap_bringup.peers import PEERS, PeerParams
 from hdagap_bringup.stack import StackParams
 from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import SCENARIOS, Scenario, get_scenario
@@ -163,7 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(bench)
     bench.add_argument("--episodes", type=int, default=100)
     bench.add_argument("--workers", type=int, default=1, help="in-process worker processes")
-    bench.add_argument("--mode", default="full", choices=(*MODES, "all"))
+    bench.add_argument(
+        "--mode",
+        default="full",
+        choices=(*POLICIES, *MODE_SETS),
+        help="a policy: hdagap's ablations (sgap, the static-gap planner, dagap, dagap_cfs, "
+        "full) or a peer (orca, ssa_only); 'all' runs every policy, 'ablations' hdagap's four "
+        "(--graph: hdagap's only)",
+    )
     bench.add_argument("--json", type=Path, help="write the JSON report here")
     bench.add_argument("--markdown", type=Path, help="also write the Markdown table here")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -189,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
     _add_scenario_args(episode)
-    episode.add_argument("--mode", default="full", choices=MODES)
+    episode.add_argument("--mode", default="full", choices=POLICIES)
     return parser
 
 
@@ -484,8 +495,14 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
     if args.episodes < 1 or args.workers < 1:
         print("error: --episodes and --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_CONFIG
-    modes = MODES if args.mode == "all" else (args.mode,)
+    modes = MODE_SETS.get(args.mode, (args.mode,))
     if args.graph:
+        if args.mode in PEERS:
+            print(f"error: --mode {args.mode} is a peer, in-process only", file=sys.stderr)
+            return EXIT_BAD_CONFIG
+        if args.mode == "all":
+            print(f"note: --graph runs hdagap's modes, not {', '.join(PEERS)}", file=sys.stderr)
+            modes = MODES
         reports = {}
         for mode in modes:
             report = _graph_benchmark(args, scenario, mode)
@@ -493,7 +510,7 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
                 return EXIT_NODE_FAILED
             reports[mode] = report
     else:
-        stacks = {m: bench_stack_params(scenario, m, args.params) for m in modes}
+        stacks = {m: bench_policy_params(scenario, m, args.params) for m in modes}
         reports = run_benchmark(
             scenario,
             modes,
@@ -518,6 +535,16 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
                 f"{mode}: scan -> /cmd_vel p50 {lat['p50']} ms, p99 {lat['p99']} ms (n={lat['n']})"
             )
     return 0
+
+
+def bench_policy_params(
+    scenario: Scenario, mode: str, files: Sequence[Path]
+) -> StackParams | PeerParams:
+    """A policy's in-process parameters: :func:`bench_stack_params` for hdagap's modes; a peer
+    takes the tracking, reference and SSA parameters of the ``full`` stack so made."""
+    if mode in PEERS:
+        return PeerParams.for_scenario(scenario, mode, bench_stack_params(scenario, "full", files))
+    return bench_stack_params(scenario, mode, files)
 
 
 def bench_stack_params(scenario: Scenario, mode: str, files: Sequence[Path]) -> StackParams:
@@ -643,7 +670,7 @@ def _graph_benchmark(
 def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
     from hdagap_bringup.episode import run_episode
 
-    result = run_episode(scenario, args.seed, StackParams.for_scenario(scenario, args.mode))
+    result = run_episode(scenario, args.seed, default_params(scenario, args.mode))
     print(
         f"{scenario.name} seed {args.seed}: {result.outcome} after {result.steps} steps "
         f"({result.time_s:.1f} s sim), min clearance {result.min_clearance_m:.4f} m"

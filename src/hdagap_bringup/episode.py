@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from hdagap_bringup.peers import PeerParams, PeerStack
 from hdagap_bringup.stack import NavigationStack, StackParams
 from hdagap_sim.scenarios import Scenario
 from hdagap_sim.world import CrowdWorld
@@ -41,13 +42,18 @@ def episode_seed(seed: int, index: int) -> int:
 def run_episode(
     scenario: Scenario,
     seed: int,
-    params: StackParams,
+    params: StackParams | PeerParams,
     *,
     keep_trace: bool = False,
 ) -> EpisodeResult:
-    """Run one episode to success, collision or timeout."""
+    """Run one episode to success, collision or timeout (hdagap's stack, or a peer's)."""
     world = CrowdWorld(scenario, seed)
-    stack = NavigationStack(params, scenario.make_robot_model(), scenario.goal_xy_m, scenario.dt_s)
+    model = scenario.make_robot_model()
+    stack: NavigationStack | PeerStack
+    if isinstance(params, PeerParams):
+        stack = PeerStack(params, model, scenario.goal_xy_m, scenario.dt_s)
+    else:
+        stack = NavigationStack(params, model, scenario.goal_xy_m, scenario.dt_s)
     robot_xy = [world.robot.position]
     agents_xy = [world.agent_xy_m.copy()] if keep_trace else None
     while world.outcome == "running":
@@ -57,8 +63,9 @@ def run_episode(
         if agents_xy is not None:
             agents_xy.append(world.agent_xy_m.copy())
     counters = dict(stack.counters.values)
-    for name, value in stack.safety.counters.values.items():
-        counters[f"safety_{name}"] = value
+    if stack.safety is not None:
+        for name, value in stack.safety.counters.values.items():
+            counters[f"safety_{name}"] = value
     for name, value in stack.tracker.counters.values.items():
         counters[f"tracker_{name}"] = value
     return EpisodeResult(

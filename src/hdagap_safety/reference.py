@@ -122,13 +122,25 @@ class ReferenceController:
         x_plan, v_plan = sample_plan(plan, t_s + dt_s)
         tau = self.params.position_time_constant_s
         v_des = v_plan + (x_plan - state.position - v_plan * dt_s) / tau
-        return self._track_velocity(state, v_des, dt_s)
+        return self.track_velocity(state, v_des, dt_s)
 
     def brake(self, state: RobotState, dt_s: float) -> FloatArray:
         """Control that decelerates toward rest as fast as the limits allow, without steering."""
-        return self._track_velocity(state, np.zeros(2), dt_s)
+        return self.track_velocity(state, np.zeros(2), dt_s)
 
-    def _track_velocity(self, state: RobotState, v_des: FloatArray, dt_s: float) -> FloatArray:
+    def track_velocity(self, state: RobotState, v_des: FloatArray, dt_s: float) -> FloatArray:
+        """Control toward a desired world-frame velocity (the module docstring's conversion).
+
+        Also how a peer policy that outputs a holonomic velocity (ORCA) drives this robot.
+
+        Args:
+            state: current robot state.
+            v_des: desired velocity in ``odom``, m/s; scaled down to the speed limit.
+            dt_s: control period, s.
+
+        Returns:
+            The control, shape (2,), inside ``model.control_bounds(state, dt_s)``.
+        """
         lo, hi = self.model.control_bounds(state, dt_s)
         v_max = self.model.limits.v_max_mps
         if isinstance(self.model, HolonomicModel):

@@ -69,10 +69,16 @@ def test_mode_all_reports_every_ablation(tmp_path):
         "1",
         "--no-progress",
     ]
-    assert main([*args, "--mode", "all", "--json", str(path)]) == 0
+    markdown = tmp_path / "all.md"
+    assert main([*args, "--mode", "all", "--json", str(path), "--markdown", str(markdown)]) == 0
     doc = json.loads(path.read_text())
-    assert set(doc["modes"]) == {"sgap", "dagap", "dagap_cfs", "full"}
+    policies = ["sgap", "dagap", "dagap_cfs", "full", "orca", "ssa_only"]
+    assert list(doc["modes"]) == policies
     assert doc["modes"]["sgap"]["counters"].get("safety_modified", 0) == 0  # no SSA outside full
+    assert "orca_infeasible" in doc["modes"]["orca"]["counters"]
+    assert doc["modes"]["ssa_only"]["timing_ms"]["ssa"]["n"] > 0
+    rows = [line.split("|")[1].strip() for line in markdown.read_text().splitlines()[4:]]
+    assert rows == policies
 
 
 def test_bad_configuration_exits_2(capsys):
