@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hdagap_bringup.cli import main
+from hdagap_bringup.cli import bench_policy_params, main
 from hdagap_bringup.peers import PEERS, PeerParams, PeerStack, straight_line_plan
 from hdagap_msgs_py.types import RobotState
 from hdagap_safety.reference import ReferenceController
@@ -108,6 +108,17 @@ def test_peer_params_follow_the_scenario() -> None:
     assert PeerParams.for_scenario(wide, "orca").orca.robot_radius_m == pytest.approx(0.03)
     with pytest.raises(ValueError, match="peer"):
         PeerParams(mode="full")
+
+
+def test_parameter_files_reach_the_peers_like_full(tmp_path) -> None:
+    scenario = get_scenario("paper-50")
+    path = tmp_path / "params.yaml"
+    path.write_text("safety:\n  ros__parameters:\n    ssa:\n      d_min_m: 0.12\n")
+    for mode in PEERS:
+        params = bench_policy_params(scenario, mode, [path])
+        assert isinstance(params, PeerParams) and params.mode == mode
+        assert params.stack.ssa.d_min_m == 0.12
+    assert bench_policy_params(scenario, "orca", []) == PeerParams.for_scenario(scenario, "orca")
 
 
 ARGS = ["bench", "--scenario", "paper-20", "--agents", "10", "--episodes", "3", "--seed", "3"]
