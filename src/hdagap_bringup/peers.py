@@ -25,7 +25,14 @@ import numpy as np
 from hdagap_baselines.orca import ORCAParams, orca_velocity, preferred_velocity
 from hdagap_bringup.stack import StackParams, TrackingCore
 from hdagap_msgs_py.kinematics import RobotModel
-from hdagap_msgs_py.types import Counters, LaserScanData, Plan, RobotState, VelocityCommand
+from hdagap_msgs_py.types import (
+    Counters,
+    LaserScanData,
+    Plan,
+    RobotState,
+    VelocityCommand,
+    empty_tracks,
+)
 from hdagap_msgs_py.wire import wire_scan, wire_state
 from hdagap_safety.controller import SafetyController
 from hdagap_safety.reference import ReferenceController
@@ -86,6 +93,7 @@ class PeerStack:
     Attributes:
         tracking: the tracking core (the same as hdagap's).
         safety: the SSA controller (``ssa_only``), else ``None``.
+        tracks: the track table of the last step (what the policy used).
         counters: ``orca_infeasible`` (ORCA found no velocity meeting every half-plane).
         timings_s: ``detect_track`` and ``orca`` or ``ssa`` compute times per step, s.
     """
@@ -111,6 +119,7 @@ class PeerStack:
                 goal_xy=(float(goal_xy_m[0]), float(goal_xy_m[1])),
                 goal_tolerance_m=stack.goal_tolerance_m,
             )
+        self.tracks = empty_tracks()
         self.counters = Counters({"orca_infeasible": 0} if params.mode == "orca" else {})
         policy_timing = "orca" if params.mode == "orca" else "ssa"
         self.timings_s: dict[str, list[float]] = {"detect_track": [], policy_timing: []}
@@ -122,7 +131,7 @@ class PeerStack:
     def step(self, scan: LaserScanData, odom: RobotState) -> VelocityCommand:
         """One control step at the scan's stamp: returns the command for ``/cmd_vel``."""
         scan, odom = wire_scan(scan), wire_state(odom)
-        tracks = self.tracking.step(scan, odom)
+        tracks = self.tracks = self.tracking.step(scan, odom)
         self.timings_s["detect_track"].append(self.tracking.timings_s["detect_track"][-1])
         c0 = time.perf_counter()
         if self.safety is None:

@@ -129,18 +129,7 @@ class ReferenceController:
         return self.track_velocity(state, np.zeros(2), dt_s)
 
     def track_velocity(self, state: RobotState, v_des: FloatArray, dt_s: float) -> FloatArray:
-        """Control toward a desired world-frame velocity (the module docstring's conversion).
-
-        Also how a peer policy that outputs a holonomic velocity (ORCA) drives this robot.
-
-        Args:
-            state: current robot state.
-            v_des: desired velocity in ``odom``, m/s; scaled down to the speed limit.
-            dt_s: control period, s.
-
-        Returns:
-            The control, shape (2,), inside ``model.control_bounds(state, dt_s)``.
-        """
+        """Control that steers toward the velocity ``v_des`` (m/s), inside the control box."""
         lo, hi = self.model.control_bounds(state, dt_s)
         v_max = self.model.limits.v_max_mps
         if isinstance(self.model, HolonomicModel):

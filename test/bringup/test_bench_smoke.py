@@ -77,7 +77,8 @@ def test_mode_all_reports_every_ablation(tmp_path):
     assert doc["modes"]["sgap"]["counters"].get("safety_modified", 0) == 0  # no SSA outside full
     assert "orca_infeasible" in doc["modes"]["orca"]["counters"]
     assert doc["modes"]["ssa_only"]["timing_ms"]["ssa"]["n"] > 0
-    rows = [line.split("|")[1].strip() for line in markdown.read_text().splitlines()[4:]]
+    lines = markdown.read_text().splitlines()[4:]
+    rows = [line.split("|")[1].strip() for line in lines if line.startswith("|")]
     assert rows == policies
 
 

@@ -38,8 +38,8 @@ def _head_on(
     return world, stack
 
 
-# SSA alone cannot pass a head-on agent with the forward-only unicycle: its constraint has no
-# steering term along the line of sight, so it brakes to a stop and is run over (README, Peers).
+# SSA alone drives the holonomic robot here: with the forward-only unicycle its constraint has
+# no steering term along the line of sight, and a bare SSA brakes to a stop and is run over.
 @pytest.mark.parametrize(
     ("mode", "robot_model"),
     [("orca", "unicycle"), ("orca", "holonomic"), ("ssa_only", "holonomic")],
