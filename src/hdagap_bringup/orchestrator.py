@@ -408,8 +408,8 @@ def status_text(
     clearance: tuple[float, str] | None,
     node_stats: Mapping[str, Mapping[str, Any]],
 ) -> str:
-    """The status line: sim (or robot) time, distance to the goal, clearance, planning time, and
-    the share of control steps whose command SSA modified.
+    """The status line: sim (or robot) time, distance to the goal, clearance, planning time, the
+    share of control steps whose command SSA modified, and solver or input trouble once seen.
 
     Args:
         label: what the run is.
@@ -435,7 +435,28 @@ def status_text(
     if steps:
         modified = safety.get("counters", {}).get("ssa_modified", 0)
         parts.append(f"SSA modified {100 * modified / steps:4.1f} % of {steps} steps")
+    trouble = _trouble(node_stats)
+    if trouble:
+        parts.append(trouble)
     return " | ".join(parts)
+
+
+_TROUBLE_COUNTERS = (
+    ("safety", "ssa_infeasible", "SSA infeasible"),
+    ("safety", "safety_escape", "escape"),
+    ("safety", "stale_stop_steps", "stale stop"),
+    ("planner", "cfs_failed", "CFS failed"),
+)
+"""Solver and input trouble shown in the status line once it has happened: (node, counter,
+label), counted in steps (safety) or plans (planner)."""
+
+
+def _trouble(node_stats: Mapping[str, Mapping[str, Any]]) -> str:
+    counts = [
+        (label, node_stats.get(node, {}).get("counters", {}).get(counter, 0))
+        for node, counter, label in _TROUBLE_COUNTERS
+    ]
+    return ", ".join(f"{label} {n}" for label, n in counts if n)
 
 
 # --- the orchestrator's own node ------------------------------------------------------------------

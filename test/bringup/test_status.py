@@ -74,6 +74,12 @@ def test_status_text_shows_time_goal_clearance_planning_and_ssa() -> None:
         "run | t    42.0 s | to goal 0.400 m | clearance +0.031 m (true) | plan   2.3 ms "
         "| SSA modified 25.0 % of 200 steps"
     )
+    # Solver and input trouble appears once it has happened.
+    stats["safety"]["counters"].update(ssa_infeasible=7, safety_escape=9)
+    stats["planner"]["counters"] = {"cfs_failed": 2}
+    assert status_text("run", odom, None, None, stats).endswith(
+        "| SSA modified 25.0 % of 200 steps | SSA infeasible 7, escape 9, CFS failed 2"
+    )
     # Before the nodes report, only what is known.
     assert status_text("run", odom, None, None, {}) == "run | t    42.0 s"
     assert status_text("run", None, (0.3, 0.9), None, stats) == "run | waiting for /odom"
