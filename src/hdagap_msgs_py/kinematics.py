@@ -86,7 +86,9 @@ class UnicycleModel:
         dv = np.clip(cmd.linear_x_mps - v, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
         v_new = float(np.clip(v + dv, 0.0, lim.v_max_mps))
         omega = float(np.clip(cmd.angular_z_radps, -lim.yaw_rate_max_radps, lim.yaw_rate_max_radps))
-        yaw = float(np.arctan2(np.sin(state.yaw_rad + omega * dt_s), np.cos(state.yaw_rad + omega * dt_s)))
+        yaw = float(
+            np.arctan2(np.sin(state.yaw_rad + omega * dt_s), np.cos(state.yaw_rad + omega * dt_s))
+        )
         h, _ = _heading(yaw)
         vel = v_new * h
         return RobotState(
@@ -129,7 +131,10 @@ class HolonomicModel:
         lim = self.limits
         c, s = np.cos(state.yaw_rad), np.sin(state.yaw_rad)
         v_cmd = np.array(
-            [c * cmd.linear_x_mps - s * cmd.linear_y_mps, s * cmd.linear_x_mps + c * cmd.linear_y_mps]
+            [
+                c * cmd.linear_x_mps - s * cmd.linear_y_mps,
+                s * cmd.linear_x_mps + c * cmd.linear_y_mps,
+            ]
         )
         dv = np.clip(v_cmd - state.velocity, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
         vel = np.clip(state.velocity + dv, -lim.v_max_mps, lim.v_max_mps)

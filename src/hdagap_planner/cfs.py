@@ -122,7 +122,9 @@ class CFSOptimizer:
         bound = params.reach_fraction
         n_reach = reach.shape[0]
         self._fixed_lower = np.concatenate([np.full(n_reach, -bound), np.zeros(horizon_steps)])
-        self._fixed_upper = np.concatenate([np.full(n_reach, bound), np.full(horizon_steps, np.inf)])
+        self._fixed_upper = np.concatenate(
+            [np.full(n_reach, bound), np.full(horizon_steps, np.inf)]
+        )
 
     def _reach_matrix(self) -> sp.csr_matrix:
         """Rows ``d_k . (z[i] - z[i-1])`` for the octagon's four directions, every step."""
@@ -201,8 +203,16 @@ class CFSOptimizer:
         solver = osqp.OSQP()
         try:
             solver.setup(
-                self._p, q, a, lo, hi, verbose=False, eps_abs=1e-5, eps_rel=1e-5,
-                max_iter=self.params.max_iter, polishing=True,
+                self._p,
+                q,
+                a,
+                lo,
+                hi,
+                verbose=False,
+                eps_abs=1e-5,
+                eps_rel=1e-5,
+                max_iter=self.params.max_iter,
+                polishing=True,
             )
             solver.warm_start(x=start)
             res = solver.solve(raise_error=False)
@@ -239,7 +249,10 @@ class CFSOptimizer:
 
 
 def max_violation(positions_m: FloatArray, centers_xy_m: FloatArray, d_safe_m: FloatArray) -> float:
-    """Largest shortfall of ``D(x[i], o_j[i])`` below ``d_safe[j, i]`` over steps 1..N (0 if safe)."""
+    """Largest shortfall of ``D(x[i], o_j[i])`` below ``d_safe[j, i]`` over steps 1..N.
+
+    Returns 0 when every step is safe.
+    """
     if centers_xy_m.shape[1] == 0:
         return 0.0
     rel = positions_m[1:, None, :] - centers_xy_m[1:]

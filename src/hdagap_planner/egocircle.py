@@ -1,7 +1,7 @@
 """Inflated egocircle: how inflated agent circles look from the robot point (paper section 2).
 
-Each agent ``j`` at ``o_j`` is inflated to radius ``r_j`` (its robust safe distance), which turns the
-robot into a point. Seen from the origin ``p``, the inflated circle covers the bearings
+Each agent ``j`` at ``o_j`` is inflated to radius ``r_j`` (its robust safe distance), which turns
+the robot into a point. Seen from the origin ``p``, the inflated circle covers the bearings
 ``[beta_j - alpha_j, beta_j + alpha_j]`` with ``beta_j = atan2(o_j - p)`` and
 ``alpha_j = asin(r_j / rho_j)``, ``rho_j = |o_j - p|``. The two tangent points lie at distance
 ``sqrt(rho_j^2 - r_j^2)`` along the bearings ``beta_j -+ alpha_j`` (right, then left, going
@@ -52,7 +52,9 @@ def inflated_egocircle(
     )
 
 
-def tangent_points(origin_xy_m: FloatArray, ego: InflatedEgocircle) -> tuple[FloatArray, FloatArray]:
+def tangent_points(
+    origin_xy_m: FloatArray, ego: InflatedEgocircle
+) -> tuple[FloatArray, FloatArray]:
     """Right and left tangent points ``(..., m, 2)`` in the origin's frame of reference (world)."""
     origin = np.asarray(origin_xy_m, dtype=float)
     rng = ego.tangent_range_m[..., None]

@@ -144,7 +144,9 @@ def _virtual_agents(
         pieces = max(2, round(width / params.virtual_spacing_rad))
         for k in range(1, pieces):
             bearing = start + width * k / pieces
-            centres.append(origin + params.virtual_range_m * np.array([math.cos(bearing), math.sin(bearing)]))
+            centres.append(
+                origin + params.virtual_range_m * np.array([math.cos(bearing), math.sin(bearing)])
+            )
     return np.array(centres).reshape(-1, 2)
 
 
@@ -186,12 +188,16 @@ def detect_gaps(
     for start, end, i_start, i_end in free_intervals(ego):
         if end - start <= params.angle_threshold_rad:
             continue
-        p_start = origin + tangent[i_start] * np.array([math.cos(left[i_start]), math.sin(left[i_start])])
+        p_start = origin + tangent[i_start] * np.array(
+            [math.cos(left[i_start]), math.sin(left[i_start])]
+        )
         p_end = origin + tangent[i_end] * np.array([math.cos(right[i_end]), math.sin(right[i_end])])
         if np.hypot(*(p_end - p_start)) <= params.min_width_m:
             continue
         margin = min(params.goal_margin_rad, 0.5 * (end - start))
-        bearing = min(max(_wrap_near(goal_bearing, 0.5 * (start + end)), start + margin), end - margin)
+        bearing = min(
+            max(_wrap_near(goal_bearing, 0.5 * (start + end)), start + margin), end - margin
+        )
         gaps.append(
             Gap(
                 start_rad=start,

@@ -185,7 +185,12 @@ class HDAGapPlanner:
 
         end_dist = [float(np.hypot(*(c[-1] - goal))) for c in candidates]
         order = np.argsort(end_dist)[: max(1, p.n_optimised)]
-        best_score, best, best_ref, cfs_failed = -np.inf, candidates[order[0]], candidates[order[0]], False
+        best_score, best, best_ref, cfs_failed = (
+            -np.inf,
+            candidates[order[0]],
+            candidates[order[0]],
+            False,
+        )
         for k in order:
             ref = candidates[k]
             traj, ref_cost, smooth_cost = ref, 0.0, 0.0
@@ -193,7 +198,11 @@ class HDAGapPlanner:
                 res = self._cfs.optimize(ref, centers, radii)
                 cfs_failed |= not res.solved
                 if res.solved:
-                    traj, ref_cost, smooth_cost = res.positions_m, res.reference_cost, res.smoothness_cost
+                    traj, ref_cost, smooth_cost = (
+                        res.positions_m,
+                        res.reference_cost,
+                        res.smoothness_cost,
+                    )
             score = (
                 -float(np.hypot(*(traj[-1] - goal)))
                 - ref_cost

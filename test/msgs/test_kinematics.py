@@ -43,7 +43,11 @@ def test_control_predicts_the_velocity_change(model):
     for _ in range(50):
         yaw = rng.uniform(-math.pi, math.pi)
         speed = rng.uniform(0.0, 0.02)
-        v = speed * np.array([math.cos(yaw), math.sin(yaw)]) if model is UNI else rng.uniform(-0.02, 0.02, 2)
+        v = (
+            speed * np.array([math.cos(yaw), math.sin(yaw)])
+            if model is UNI
+            else rng.uniform(-0.02, 0.02, 2)
+        )
         s = RobotState(0.0, 0.0, yaw, float(v[0]), float(v[1]))
         dt = 0.01  # B u is the acceleration: first order in dt
         lo, hi = model.control_bounds(s, dt)
@@ -56,7 +60,7 @@ def test_control_predicts_the_velocity_change(model):
 
 def test_bounds_keep_the_speed_in_range():
     s = RobotState(0.0, 0.0, 0.0, 0.02, 0.0)
-    lo, hi = UNI.control_bounds(s, DT)
+    _, hi = UNI.control_bounds(s, DT)
     assert hi[0] == pytest.approx(0.0)  # already at full speed
     s0 = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
     lo0, _ = UNI.control_bounds(s0, DT)

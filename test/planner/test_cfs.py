@@ -48,7 +48,9 @@ def test_static_agent_on_the_path_is_avoided(iterations):
     centers = np.broadcast_to(np.array([0.004, 0.04]), (N + 1, 1, 2)).copy()
     d_safe = np.full((N + 1, 1), 0.02)
     assert max_violation(ref, centers, d_safe) > 0.015
-    res = CFSOptimizer(N, CFSParams(reach_m=REACH, iterations=iterations)).optimize(ref, centers, d_safe)
+    res = CFSOptimizer(N, CFSParams(reach_m=REACH, iterations=iterations)).optimize(
+        ref, centers, d_safe
+    )
     assert res.solved
     assert res.max_violation_m < 1e-4
     steps = np.hypot(*np.diff(res.positions_m, axis=0).T)

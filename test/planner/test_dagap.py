@@ -25,7 +25,9 @@ def test_potential_field_moves_one_step_towards_goal_and_away_from_agents():
     free = potential_field_step(pos, np.array([[0.0, 1.0]]), np.zeros((0, 2)), np.zeros(0), params)
     np.testing.assert_allclose(free, [[0.0, 0.002]])
     # An agent just right of the path pushes the step to the left.
-    pushed = potential_field_step(pos, np.array([[0.0, 1.0]]), np.array([[0.07, 0.01]]), np.array([0.06]), params)
+    pushed = potential_field_step(
+        pos, np.array([[0.0, 1.0]]), np.array([[0.07, 0.01]]), np.array([0.06]), params
+    )
     assert pushed[0, 0] < 0
     assert math.hypot(*pushed[0]) == pytest.approx(0.002)
 
@@ -40,7 +42,9 @@ def test_closing_gap_is_dropped_and_static_gap_keeps_it():
     gp = GapParams(virtual_span_min_rad=2 * math.pi)
 
     def north_open(dynamic: bool) -> bool:
-        trajs = synthesize_trajectories(np.zeros(2), goal, centers, radii, gp, DAGapParams(), dynamic=dynamic)
+        trajs = synthesize_trajectories(
+            np.zeros(2), goal, centers, radii, gp, DAGapParams(), dynamic=dynamic
+        )
         return any(t.is_open and t.gap.start_rad < math.pi / 2 < t.gap.end_rad for t in trajs)
 
     assert north_open(dynamic=False)  # SGap sees the current gap
@@ -54,7 +58,9 @@ def test_gap_born_during_horizon_gets_a_split_trajectory():
     centers = _predict(xy, vel)
     radii = np.full((N + 1, 2), 0.05)
     gp = GapParams(virtual_span_min_rad=2 * math.pi, min_width_m=0.05)
-    trajs = synthesize_trajectories(np.zeros(2), np.array([0.0, 1.0]), centers, radii, gp, DAGapParams())
+    trajs = synthesize_trajectories(
+        np.zeros(2), np.array([0.0, 1.0]), centers, radii, gp, DAGapParams()
+    )
     born = [t for t in trajs if t.born_step > 0 and t.is_open]
     assert born, "the opening gap should spawn a trajectory"
     t = born[0]
@@ -63,7 +69,9 @@ def test_gap_born_during_horizon_gets_a_split_trajectory():
     assert pts.shape == (N + 1, 2)
     # It was split from an existing trajectory: identical up to its birth step.
     parent_prefix = pts[: t.born_step]
-    assert any(np.allclose(o.as_array(N)[: t.born_step], parent_prefix) for o in trajs if o is not t)
+    assert any(
+        np.allclose(o.as_array(N)[: t.born_step], parent_prefix) for o in trajs if o is not t
+    )
 
 
 def test_trajectories_respect_the_step_length():
@@ -73,7 +81,12 @@ def test_trajectories_respect_the_step_length():
     vel = rng.uniform(-0.02, 0.02, (8, 2))
     params = DAGapParams(step_m=0.0019)
     trajs = synthesize_trajectories(
-        np.zeros(2), np.array([0.3, 1.0]), _predict(xy, vel), np.full((N + 1, 8), 0.06), GapParams(), params
+        np.zeros(2),
+        np.array([0.3, 1.0]),
+        _predict(xy, vel),
+        np.full((N + 1, 8), 0.06),
+        GapParams(),
+        params,
     )
     assert trajs
     for t in trajs:

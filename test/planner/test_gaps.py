@@ -22,7 +22,9 @@ def test_tangent_points_are_tangent():
         # On the circle ...
         np.testing.assert_allclose(np.hypot(*(pts - centers).T), radii, atol=1e-12)
         # ... and the radius there is perpendicular to the line of sight.
-        np.testing.assert_allclose(np.einsum("kd,kd->k", pts - centers, pts - ORIGIN), 0.0, atol=1e-12)
+        np.testing.assert_allclose(
+            np.einsum("kd,kd->k", pts - centers, pts - ORIGIN), 0.0, atol=1e-12
+        )
     # Right tangent is clockwise of the bearing, left counter-clockwise.
     bearing = np.arctan2(centers[:, 1], centers[:, 0])
     assert np.all(np.arctan2(right[:, 1], right[:, 0]) < bearing)
@@ -48,7 +50,9 @@ def test_free_intervals_handle_wrap_and_overlap():
     free = free_intervals(ego)
     assert len(free) == 2
     total_free = sum(e - s for s, e, _, _ in free)
-    blocked = (ego.left_rad[2] - ego.right_rad[2]) + (ego.left_rad[1] + 2 * math.pi - ego.right_rad[0])
+    blocked = (ego.left_rad[2] - ego.right_rad[2]) + (
+        ego.left_rad[1] + 2 * math.pi - ego.right_rad[0]
+    )
     assert total_free == pytest.approx(2 * math.pi - blocked)
     # Each free interval is bounded by the left edge of one circle and the right edge of another.
     for s, e, i_s, i_e in free:
@@ -86,9 +90,15 @@ def test_goal_bearing_is_clamped_into_the_gap():
 def test_thresholds_reject_narrow_gaps():
     centers = np.array([_circle_at(60), _circle_at(120)])
     radii = np.full(2, 0.06)
-    wide = GapParams(virtual_span_min_rad=2 * math.pi, angle_threshold_rad=math.radians(1), min_width_m=0.0)
-    narrow_angle = GapParams(virtual_span_min_rad=2 * math.pi, angle_threshold_rad=math.radians(30), min_width_m=0.0)
-    narrow_width = GapParams(virtual_span_min_rad=2 * math.pi, angle_threshold_rad=math.radians(1), min_width_m=0.12)
+    wide = GapParams(
+        virtual_span_min_rad=2 * math.pi, angle_threshold_rad=math.radians(1), min_width_m=0.0
+    )
+    narrow_angle = GapParams(
+        virtual_span_min_rad=2 * math.pi, angle_threshold_rad=math.radians(30), min_width_m=0.0
+    )
+    narrow_width = GapParams(
+        virtual_span_min_rad=2 * math.pi, angle_threshold_rad=math.radians(1), min_width_m=0.12
+    )
 
     def has_north(params: GapParams) -> bool:
         gaps = detect_gaps(ORIGIN, centers, radii, np.array([0.0, 1.0]), params)
@@ -101,6 +111,8 @@ def test_thresholds_reject_narrow_gaps():
 
 def test_virtual_agents_split_a_wide_open_span():
     # One agent: 360 - 47 degrees free; virtual agents every ~90 degrees make several gaps.
-    gaps = detect_gaps(ORIGIN, np.array([_circle_at(0)]), np.array([0.06]), np.array([0.0, 1.0]), GapParams())
+    gaps = detect_gaps(
+        ORIGIN, np.array([_circle_at(0)]), np.array([0.06]), np.array([0.0, 1.0]), GapParams()
+    )
     assert len(gaps) >= 3
     assert all(g.width_rad < math.pi for g in gaps)

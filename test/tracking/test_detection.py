@@ -121,9 +121,7 @@ def test_unresolvable_overlap_is_one_detection_with_wide_covariance(
     truth = np.array([[0.12, -0.015], [0.12, 0.015]])
     found, cov = detect_agents_with_covariance(lidar.scan(truth, rng=rng), ORIGIN, PARAMS)
     assert len(found) == 1
-    alone, alone_cov = detect_agents_with_covariance(
-        lidar.scan(truth[:1], rng=rng), ORIGIN, PARAMS
-    )
+    _, alone_cov = detect_agents_with_covariance(lidar.scan(truth[:1], rng=rng), ORIGIN, PARAMS)
     # Across the bearing (y here) the blob's centre is uncertain by about half the separation.
     assert cov[0, 1, 1] > 4 * alone_cov[0, 1, 1]
     assert np.sqrt(cov[0, 1, 1]) > 0.005
