@@ -49,6 +49,7 @@ from hdagap_bringup.graph import (
 from hdagap_bringup.stack import StackParams
 from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import SCENARIOS, Scenario, get_scenario
+from hdagap_sim.world import episode_crossing
 
 EXIT_BAD_CONFIG = 2
 EXIT_NODE_FAILED = 3
@@ -345,7 +346,7 @@ def _cmd_run(args: argparse.Namespace, scenario: Scenario) -> int:
         keep_run_dir=keep,
         domain_id=args.domain_id,
         default_domain_id=0 if args.nodes else None,
-        goal_xy_m=scenario.goal_xy_m,
+        goal_xy_m=episode_crossing(scenario, args.seed).goal_xy_m,
         label=label,
         status=not args.no_status,
     )

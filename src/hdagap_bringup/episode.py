@@ -47,7 +47,7 @@ def run_episode(
 ) -> EpisodeResult:
     """Run one episode to success, collision or timeout."""
     world = CrowdWorld(scenario, seed)
-    stack = NavigationStack(params, scenario.make_robot_model(), scenario.goal_xy_m, scenario.dt_s)
+    stack = NavigationStack(params, scenario.make_robot_model(), world.goal_xy_m, scenario.dt_s)
     robot_xy = [world.robot.position]
     agents_xy = [world.agent_xy_m.copy()] if keep_trace else None
     while world.outcome == "running":

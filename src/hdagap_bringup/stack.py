@@ -72,9 +72,10 @@ class StackParams:
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, mode: str = "full") -> StackParams:
-        """Defaults adapted to what the robot knows of itself and its sensor (never the crowd's
-        ground truth): step, speed limit, sensor range and noise, and the assumed agent radius."""
-        base = cls(mode=mode)
+        """The scenario's stack profile (:data:`STACK_PROFILES`) adapted to what the robot knows
+        of itself and its sensor (never the crowd's ground truth): step, speed limit, sensor
+        range and noise, and the assumed agent radius."""
+        base = replace(STACK_PROFILES[scenario.stack_profile], mode=mode)
         horizon = base.planner.horizon_steps
         return replace(
             base,
@@ -94,6 +95,67 @@ class StackParams:
                 base.planner, mode=mode, dt_s=scenario.dt_s, v_max_mps=scenario.v_max_mps
             ),
         )
+
+
+def _human_profile() -> StackParams:
+    """A human-scale robot among people: 0.2 m radius, 1 m/s, 8 m lidar with 2 cm noise,
+    people as 0.3 m discs walking at up to ~2 m/s (collision at a centre distance of 0.5 m).
+
+    Each paper-scale length is restated for this robot; where the paper's value follows from a
+    rule (a margin over the collision distance, a multiple of the noise) the same rule is used.
+    """
+    paper = StackParams()
+    collision_m = 0.5
+    return replace(
+        paper,
+        detector=replace(
+            paper.detector,
+            # Hit points on one person are at most ~0.14 m apart (1 degree at 8 m), more only
+            # at grazing incidence; people walking abreast leave ~0.1 m between them, which the
+            # extent and split tests separate.
+            jump_threshold_m=0.3,
+            min_split_separation_m=0.15,
+            # A few beams on a person at 8 m fix the centre to a few cm only.
+            max_detection_sigma_m=0.15,
+            covariance_floor_m=0.01,
+            split_covariance_floor_m=0.05,
+        ),
+        tracker=replace(
+            paper.tracker,
+            # People turn and change pace: velocity variance grows by (0.22 m/s)^2 per second.
+            process_noise_q_m2ps3=0.05,
+            measurement_sigma_m=0.03,
+            initial_velocity_sigma_mps=1.0,
+            max_position_sigma_m=0.5,
+            visibility_margin_m=0.1,
+        ),
+        uncertainty=replace(
+            paper.uncertainty,
+            r_ins_m=collision_m + 0.1,
+            d_safe_max_m=1.0,
+            process_noise_q_m2ps3=0.05,
+        ),
+        planner=replace(
+            paper.planner,
+            r_ins_m=collision_m + 0.1,
+            consider_range_m=8.0,
+            gap=replace(
+                paper.planner.gap,
+                min_width_m=0.2,
+                virtual_range_m=8.0,
+                virtual_radius_m=collision_m + 0.1,
+                gap_goal_range_m=5.0,
+            ),
+            dagap=replace(paper.planner.dagap, step_m=0.095, repulsion_range_m=0.4),
+            cfs=replace(paper.planner.cfs, constraint_range_m=1.0),
+        ),
+        ssa=replace(paper.ssa, d_min_m=collision_m + 0.2, k=0.3),
+        goal_tolerance_m=0.2,
+    )
+
+
+STACK_PROFILES: dict[str, StackParams] = {"paper": StackParams(), "human": _human_profile()}
+"""The stack-parameter profile a scenario names (``Scenario.stack_profile``)."""
 
 
 class TrackingCore:

@@ -104,7 +104,7 @@ class SimNode(GraphNode):
         self.robot_xy_m: list[list[float]] = [self.world.robot.position.tolist()]
         self.yaw_rate_radps = 0.0
         self.started_wall = 0.0
-        self.goal_pub.publish(codecs.encode_goal(self.scenario.goal_xy_m, 0))
+        self.goal_pub.publish(codecs.encode_goal(self.world.goal_xy_m, 0))
 
     # --- callbacks ---
 

@@ -7,6 +7,12 @@ the goal box around (0.35, 0.95), a 360 degree lidar of range 0.2 m with N(0, 0.
 steps of 0.1 s, a collision when the robot point comes within 0.05 m of an agent centre, and a
 timeout after 3500 steps.
 
+The ``eth`` and ``hotel`` presets replay real pedestrians (:mod:`hdagap_sim.recorded`) around a
+human-scale robot; see :data:`SCENARIOS` and the README's "Real crowds" section for the choices.
+Each scenario names the stack-parameter profile (``stack_profile``) its robot runs with
+(:meth:`hdagap_bringup.stack.StackParams.for_scenario`): what a robot of that size, speed and
+sensor would be configured with, never the crowd's ground truth.
+
 Robot limits of the unicycle (the paper gives only the speed range [0, 0.02] m/s): acceleration
 0.1 m/s^2 (full speed to rest in 0.2 s, two steps) and yaw rate 2 rad/s (a quarter turn in
 0.8 s). The holonomic model uses the authors' per-axis limits: |v| <= 0.02 m/s and a velocity change
@@ -20,6 +26,11 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
+from hdagap_sim.recorded import SEQUENCES
+
+STACK_PROFILE_NAMES = ("paper", "human")
+"""Stack-parameter profiles: ``paper`` (the paper's 2 m field) and ``human`` (a human-scale robot
+among people); defined in :data:`hdagap_bringup.stack.STACK_PROFILES`."""
 
 
 @dataclass(frozen=True)
@@ -37,13 +48,19 @@ class Scenario:
     start_yaw_rad: float = math.pi / 2
     goal_box_x_m: tuple[float, float] = (0.3, 0.4)
     goal_box_y_m: tuple[float, float] = (0.9, 1.0)
-    # Agents
+    # Agents: "random" (the paper's crowd) or a recorded sequence of hdagap_sim.recorded
+    crowd: str = "random"
     agent_radius_m: float = 0.05
     speed_min_mps: float = 0.005
     speed_max_mps: float = 0.02
     spawn_clearance_start_m: float = 0.2
     respawn_clearance_robot_m: float = 0.25
     collision_distance_m: float = 0.05
+    # Recorded crowds: each episode draws its start time (on the dt grid) such that no person
+    # comes within spawn_clearance_start_m of the start during the first start_clear_s, and,
+    # with mirror_crossing, whether it runs from the goal to the start instead.
+    start_clear_s: float = 0.0
+    mirror_crossing: bool = False
     # Sensor
     sensor_range_m: float = 0.2
     range_noise_sigma_m: float = 0.01
@@ -54,6 +71,8 @@ class Scenario:
     v_max_mps: float = 0.02
     accel_max_mps2: float = 0.1
     yaw_rate_max_radps: float = 2.0
+    # Stack parameters of this robot (hdagap_bringup.stack.STACK_PROFILES)
+    stack_profile: str = "paper"
 
     def __post_init__(self) -> None:
         checks = {
@@ -69,6 +88,9 @@ class Scenario:
             "n_beams": self.n_beams >= 3,
             "fov_rad": 0 < self.fov_rad <= 2 * math.pi + 1e-9,
             "robot_model": self.robot_model in ("unicycle", "holonomic"),
+            "crowd": self.crowd in ("random", *SEQUENCES),
+            "start_clear_s": self.start_clear_s >= 0,
+            "stack_profile": self.stack_profile in STACK_PROFILE_NAMES,
             "v_max_mps": self.v_max_mps > 0,
             "accel_max_mps2": self.accel_max_mps2 > 0,
             "field_x_m": self.field_x_m[0] < self.field_x_m[1],
@@ -112,12 +134,51 @@ class Scenario:
         return replace(self, **changes)
 
 
+def _recorded(name: str, start: tuple[float, float], goal: tuple[float, float]) -> Scenario:
+    """A human-scale robot crossing a recorded crowd from ``start`` to ``goal`` (or back).
+
+    People are 0.3 m discs; the robot is a 0.2 m disc, so a collision is a centre distance
+    below 0.5 m. The robot: unicycle, 1.0 m/s, 1.0 m/s^2, 2 rad/s; lidar of 360 beams, 8 m
+    range, N(0, 0.02^2) range noise. The goal is a 1 m square around the goal point; the
+    timeout of 60 s is six times the crossing at full speed.
+    """
+    half = 0.5
+    return Scenario(
+        name=name,
+        n_agents=0,
+        max_steps=600,
+        crowd=name,
+        start_xy_m=start,
+        start_yaw_rad=math.atan2(goal[1] - start[1], goal[0] - start[0]),
+        goal_box_x_m=(goal[0] - half, goal[0] + half),
+        goal_box_y_m=(goal[1] - half, goal[1] + half),
+        agent_radius_m=0.3,
+        collision_distance_m=0.5,
+        spawn_clearance_start_m=1.5,
+        start_clear_s=2.0,
+        mirror_crossing=True,
+        sensor_range_m=8.0,
+        range_noise_sigma_m=0.02,
+        v_max_mps=1.0,
+        accel_max_mps2=1.0,
+        yaw_rate_max_radps=2.0,
+        stack_profile="human",
+    )
+
+
 SCENARIOS: dict[str, Scenario] = {
     "paper-20": Scenario(name="paper-20", n_agents=20),
     "paper-50": Scenario(name="paper-50", n_agents=50),
+    "paper-100": Scenario(name="paper-100", n_agents=100),
     "paper-50-holonomic": Scenario(
         name="paper-50-holonomic", n_agents=50, robot_model="holonomic", accel_max_mps2=0.4
     ),
+    # ETH: people walk mostly along x through a band y in [3, 9]; the crossing runs across it
+    # (along y) at x = 7.5, where the band is densest. 10 m.
+    "eth": _recorded("eth", start=(7.5, 1.0), goal=(7.5, 11.0)),
+    # Hotel: people walk mostly along y on a pavement x in [-2, 4]; the crossing runs across it
+    # (along x) at y = -0.5, where it is densest. 7.8 m.
+    "hotel": _recorded("hotel", start=(-3.2, -0.5), goal=(4.6, -0.5)),
 }
 
 

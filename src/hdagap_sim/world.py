@@ -8,11 +8,18 @@ of each relative segment is exact and a fast pass-through cannot slip between tw
 Randomness comes from two independent streams spawned from the seed: one for agents (initial
 crowd and respawns), one for sensor noise. The crowd therefore depends only on the seed and the
 robot's motion, never on how many scans were taken.
+
+A recorded crowd (``scenario.crowd`` names a sequence of :mod:`hdagap_sim.recorded`) replaces the
+random agents by the people of the recording, replayed from a start time the agent stream draws
+(with, if ``mirror_crossing``, the direction of the crossing): people appear and leave as they
+did, never react to the robot, and move in straight segments between the grid samples, so the
+same continuous collision check holds. A person who appears within the collision distance counts
+as a collision too.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -26,12 +33,106 @@ from hdagap_msgs_py.types import (
     VelocityCommand,
 )
 from hdagap_sim.lidar import cast_scan
+from hdagap_sim.recorded import ReplayGrid, replay_grid
 from hdagap_sim.scenarios import Scenario
 
 Outcome = Literal["running", "success", "collision", "timeout"]
 
 
 _MAX_SAMPLING_ROUNDS = 1000
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """Where an episode starts and ends (``odom``): the scenario's, or mirrored.
+
+    Attributes:
+        start_xy_m: start position.
+        start_yaw_rad: start heading.
+        goal_box_x_m: goal box x interval.
+        goal_box_y_m: goal box y interval.
+        start_step: recorded crowds: grid step of the recording at time 0 (else 0).
+        mirrored: the crossing runs from the scenario's goal to its start.
+    """
+
+    start_xy_m: tuple[float, float]
+    start_yaw_rad: float
+    goal_box_x_m: tuple[float, float]
+    goal_box_y_m: tuple[float, float]
+    start_step: int = 0
+    mirrored: bool = False
+
+    @property
+    def goal_xy_m(self) -> tuple[float, float]:
+        """Centre of the goal box: the planner's target."""
+        return (
+            0.5 * (self.goal_box_x_m[0] + self.goal_box_x_m[1]),
+            0.5 * (self.goal_box_y_m[0] + self.goal_box_y_m[1]),
+        )
+
+    def in_goal(self, x_m: float, y_m: float) -> bool:
+        return (
+            self.goal_box_x_m[0] <= x_m <= self.goal_box_x_m[1]
+            and self.goal_box_y_m[0] <= y_m <= self.goal_box_y_m[1]
+        )
+
+
+def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
+    """The crossing of an episode of a recorded crowd: direction and start time.
+
+    The mirror flag is drawn first, then start steps uniformly over those that leave the whole
+    episode inside the recording, until one keeps every person at least
+    ``spawn_clearance_start_m`` from the start throughout the first ``start_clear_s``.
+
+    Raises:
+        RuntimeError: no such start time in ``_MAX_SAMPLING_ROUNDS`` draws.
+    """
+    sc = scenario
+    grid = replay_grid(sc.crowd, sc.dt_s)
+    mirrored = bool(sc.mirror_crossing and rng.random() < 0.5)
+    start = np.asarray(sc.start_xy_m, dtype=float)
+    goal = np.asarray(sc.goal_xy_m, dtype=float)
+    half = 0.5 * np.array(
+        [sc.goal_box_x_m[1] - sc.goal_box_x_m[0], sc.goal_box_y_m[1] - sc.goal_box_y_m[0]]
+    )
+    if mirrored:
+        start, goal = goal, start
+    last_start = grid.n_steps - sc.max_steps - 1
+    if last_start < 0:
+        raise RuntimeError(f"recording {sc.crowd!r} is shorter than {sc.max_steps} steps")
+    clear_steps = round(sc.start_clear_s / sc.dt_s)
+    for _ in range(_MAX_SAMPLING_ROUNDS):
+        k0 = int(rng.integers(0, last_start + 1))
+        if _start_is_clear(grid, k0, clear_steps, start, sc.spawn_clearance_start_m):
+            return Crossing(
+                start_xy_m=(float(start[0]), float(start[1])),
+                start_yaw_rad=float(np.arctan2(*(goal - start)[::-1])),
+                goal_box_x_m=(float(goal[0] - half[0]), float(goal[0] + half[0])),
+                goal_box_y_m=(float(goal[1] - half[1]), float(goal[1] + half[1])),
+                start_step=k0,
+                mirrored=mirrored,
+            )
+    raise RuntimeError(f"no start time of {sc.crowd!r} keeps the start {start} clear")
+
+
+def _start_is_clear(
+    grid: ReplayGrid, k0: int, clear_steps: int, start: FloatArray, clearance_m: float
+) -> bool:
+    for k in range(k0, k0 + clear_steps + 1):
+        _, xy = grid.at(k)
+        if len(xy) and np.hypot(*(xy - start).T).min() < clearance_m:
+            return False
+    return True
+
+
+def episode_crossing(scenario: Scenario, seed: int) -> Crossing:
+    """The crossing the world of ``(scenario, seed)`` runs (without building the world)."""
+    if scenario.crowd == "random":
+        return Crossing(
+            scenario.start_xy_m, scenario.start_yaw_rad, scenario.goal_box_x_m, scenario.goal_box_y_m
+        )
+    agent_seq, _ = np.random.SeedSequence(seed).spawn(2)
+    return draw_crossing(scenario, np.random.default_rng(agent_seq))
 
 
 class CrowdWorld:
@@ -67,26 +168,45 @@ class CrowdWorld:
         self._field_center_m = 0.5 * (self._field_lo_m + self._field_hi_m)
         self._field_half_size_m = 0.5 * (self._field_hi_m - self._field_lo_m)
         self._next_id = 0
+        self._grid: ReplayGrid | None = None
+        if scenario.crowd == "random":
+            self.crossing = Crossing(
+                scenario.start_xy_m,
+                scenario.start_yaw_rad,
+                scenario.goal_box_x_m,
+                scenario.goal_box_y_m,
+            )
+        else:
+            self._grid = replay_grid(scenario.crowd, scenario.dt_s)
+            self.crossing = draw_crossing(scenario, self._agent_rng)
 
         self.robot = RobotState(
-            x_m=scenario.start_xy_m[0],
-            y_m=scenario.start_xy_m[1],
-            yaw_rad=scenario.start_yaw_rad,
+            x_m=self.crossing.start_xy_m[0],
+            y_m=self.crossing.start_xy_m[1],
+            yaw_rad=self.crossing.start_yaw_rad,
             vx_mps=0.0,
             vy_mps=0.0,
             stamp_s=0.0,
         )
         self.step_index = 0
         self.outcome: Outcome = "running"
-        self.agent_xy_m, self.agent_vel_mps, self.agent_ids = self._new_agents(
-            scenario.n_agents, self.robot.position, scenario.spawn_clearance_start_m
-        )
+        if self._grid is None:
+            self.agent_xy_m, self.agent_vel_mps, self.agent_ids = self._new_agents(
+                scenario.n_agents, self.robot.position, scenario.spawn_clearance_start_m
+            )
+        else:
+            self.agent_ids, self.agent_xy_m, self.agent_vel_mps = self._recorded_people(0)
         initial_distances_m = np.hypot(*(self.agent_xy_m - self.robot.position).T)
         self.min_clearance_m = (
             float(initial_distances_m.min()) - scenario.collision_distance_m
             if len(initial_distances_m)
             else float("inf")
         )
+
+    @property
+    def goal_xy_m(self) -> tuple[float, float]:
+        """The goal of this episode (centre of its goal box)."""
+        return self.crossing.goal_xy_m
 
     @property
     def time_s(self) -> float:
@@ -143,6 +263,8 @@ class CrowdWorld:
         self.step_index += 1
         self.robot = replace(self._robot_model.step(self.robot, cmd, sc.dt_s), stamp_s=self.time_s)
         end_m = self.robot.position
+        if self._grid is not None:
+            return self._step_recorded(start_m, end_m)
         agent_step_m = sc.dt_s * self.agent_vel_mps
         closest_sq_m2 = _closest_approach_sq(
             start_m - self.agent_xy_m, (end_m - start_m) - agent_step_m
@@ -159,11 +281,53 @@ class CrowdWorld:
                 return self.outcome
 
         self._respawn_departed(end_m)
-        if sc.in_goal(self.robot.x_m, self.robot.y_m):
+        return self._finish_step()
+
+    def _finish_step(self) -> Outcome:
+        if self.crossing.in_goal(self.robot.x_m, self.robot.y_m):
             self.outcome = "success"
-        elif self.step_index >= sc.max_steps:
+        elif self.step_index >= self.scenario.max_steps:
             self.outcome = "timeout"
         return self.outcome
+
+    def _recorded_people(
+        self, step: int
+    ) -> tuple[npt.NDArray[np.int64], FloatArray, FloatArray]:
+        """Ids, positions and velocities of the people at episode step ``step``.
+
+        The velocity is that of the segment to the next grid sample (zero for a person's last).
+        """
+        assert self._grid is not None
+        k = self.crossing.start_step + step
+        ids, xy = self._grid.at(k)
+        next_ids, next_xy = self._grid.at(k + 1)
+        vel = np.zeros_like(xy)
+        stays = np.isin(ids, next_ids)
+        vel[stays] = (next_xy[np.isin(next_ids, ids)] - xy[stays]) / self.scenario.dt_s
+        return ids.copy(), xy.copy(), vel
+
+    def _step_recorded(self, start_m: FloatArray, end_m: FloatArray) -> Outcome:
+        """The recorded crowd's part of :meth:`step`: replay, collision check, outcome."""
+        sc = self.scenario
+        old_ids, old_xy = self.agent_ids, self.agent_xy_m
+        ids, xy, vel = self._recorded_people(self.step_index)
+        # Ids are sorted at every grid step, so the people present at both ends line up.
+        stayed = np.isin(ids, old_ids)
+        before = old_xy[np.isin(old_ids, ids)]
+        closest_sq_m2 = np.concatenate(
+            [
+                _closest_approach_sq(start_m - before, (end_m - start_m) - (xy[stayed] - before)),
+                np.sum((end_m - xy[~stayed]) ** 2, axis=1),
+            ]
+        )
+        self.agent_ids, self.agent_xy_m, self.agent_vel_mps = ids, xy, vel
+        if len(closest_sq_m2):
+            step_clearance_m = float(np.sqrt(closest_sq_m2.min())) - sc.collision_distance_m
+            self.min_clearance_m = min(self.min_clearance_m, step_clearance_m)
+            if step_clearance_m < 0.0:
+                self.outcome = "collision"
+                return self.outcome
+        return self._finish_step()
 
     def _respawn_departed(self, robot_xy_m: FloatArray) -> None:
         """Replace every agent whose centre has left the field by a new random one."""

@@ -1,0 +1,117 @@
+"""Recorded pedestrians replayed as agents (the ETH and Hotel sequences of EWAP).
+
+The packaged copy (``data/ewap.npz``, see ``data/README.md``) has one row per pedestrian every
+0.4 s. Replay is non-reactive: people do what they did, and never see the robot. Each person is
+interpolated linearly between their rows onto the control grid ``t0 + k dt`` and exists only
+between their first and last row (a gap in a person's rows is bridged by the same line).
+
+The whole sequence is resampled once per process onto a grid of step ``dt`` from its first row
+(:func:`replay_grid`); an episode starts at a grid index, so every position it sees is an exact
+interpolation and a step's motion is the straight segment between two grid samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+
+import numpy as np
+import numpy.typing as npt
+
+from hdagap_msgs_py.types import FloatArray
+
+ROW_PERIOD_S = 0.4
+"""Time between two annotation rows of a pedestrian (the dataset's 2.5 fps)."""
+
+SEQUENCES = ("eth", "hotel")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One sequence as rows: time (s), pedestrian id, position (m), sorted by id then time."""
+
+    name: str
+    time_s: FloatArray
+    ped_id: npt.NDArray[np.int64]
+    xy_m: FloatArray
+
+    @property
+    def n_pedestrians(self) -> int:
+        return len(np.unique(self.ped_id))
+
+
+@lru_cache(maxsize=len(SEQUENCES))
+def load_recording(name: str) -> Recording:
+    """The packaged sequence ``name`` (``eth`` or ``hotel``).
+
+    Raises:
+        ValueError: ``name`` is not a packaged sequence.
+    """
+    if name not in SEQUENCES:
+        raise ValueError(f"unknown recorded crowd {name!r}; known: {', '.join(SEQUENCES)}")
+    with resources.files("hdagap_sim").joinpath("data/ewap.npz").open("rb") as f, np.load(f) as z:
+        frame = z[f"{name}_frame"].astype(np.int64)
+        ped = z[f"{name}_ped_id"].astype(np.int64)
+        xy = np.column_stack([z[f"{name}_x"], z[f"{name}_y"]]).astype(float)
+        frames_per_row = int(z[f"{name}_frames_per_row"])
+    time_s = frame * (ROW_PERIOD_S / frames_per_row)
+    order = np.lexsort((time_s, ped))
+    return Recording(name, time_s[order], ped[order], xy[order])
+
+
+@dataclass(frozen=True)
+class ReplayGrid:
+    """A recording resampled on ``t_k = start_s + k dt``: who is where at each grid step.
+
+    Attributes:
+        dt_s: grid step.
+        start_s: time of grid step 0 (the recording's first row).
+        n_steps: grid steps covering the recording.
+        offsets: (n_steps + 1,) rows of step ``k`` are ``offsets[k]:offsets[k + 1]``.
+        ped_id: (rows,) pedestrian of each row.
+        xy_m: (rows, 2) interpolated positions.
+    """
+
+    dt_s: float
+    start_s: float
+    n_steps: int
+    offsets: npt.NDArray[np.int64]
+    ped_id: npt.NDArray[np.int64]
+    xy_m: FloatArray
+
+    def at(self, k: int) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        """Ids (sorted) and positions of the people present at grid step ``k``."""
+        if not 0 <= k < self.n_steps:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+        lo, hi = self.offsets[k], self.offsets[k + 1]
+        return self.ped_id[lo:hi], self.xy_m[lo:hi]
+
+
+@lru_cache(maxsize=8)
+def replay_grid(name: str, dt_s: float) -> ReplayGrid:
+    """The recording ``name`` resampled every ``dt_s`` (cached per process)."""
+    rec = load_recording(name)
+    start_s = float(rec.time_s.min())
+    n_steps = int(np.floor((rec.time_s.max() - start_s) / dt_s + 1e-9)) + 1
+    steps, ids, xys = [], [], []
+    bounds = np.flatnonzero(np.diff(rec.ped_id)) + 1
+    for rows in np.split(np.arange(len(rec.ped_id)), bounds):
+        t = rec.time_s[rows]
+        # Grid steps within [first row, last row]; the tolerance keeps an endpoint that is a
+        # grid time up to rounding.
+        k_lo = int(np.ceil((t[0] - start_s) / dt_s - 1e-9))
+        k_hi = int(np.floor((t[-1] - start_s) / dt_s + 1e-9))
+        k = np.arange(k_lo, k_hi + 1)
+        if len(k) == 0:
+            continue
+        tk = start_s + k * dt_s
+        steps.append(k)
+        ids.append(np.full(len(k), rec.ped_id[rows[0]]))
+        xys.append(np.column_stack([np.interp(tk, t, rec.xy_m[rows, 0]), np.interp(tk, t, rec.xy_m[rows, 1])]))
+    step = np.concatenate(steps)
+    ped = np.concatenate(ids)
+    xy = np.concatenate(xys)
+    order = np.lexsort((ped, step))
+    offsets = np.searchsorted(step[order], np.arange(n_steps + 1))
+    return ReplayGrid(dt_s, start_s, n_steps, offsets.astype(np.int64), ped[order], xy[order])
