@@ -9,6 +9,7 @@ numbers that vary between runs.
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 import platform
@@ -133,8 +134,10 @@ def _pct(x: float) -> str:
 
 def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> str:
     """Outcomes per mode, shaped like the paper's tables I and II, plus compute times."""
+    crowd = f"{scenario.n_agents} agents" if scenario.crowd == "random" else "recorded people"
+    fov = "" if scenario.fov_rad >= 2 * math.pi - 1e-9 else f", {math.degrees(scenario.fov_rad):g} deg lidar"
     lines = [
-        f"Scenario `{scenario.name}` ({scenario.n_agents} agents, {scenario.robot_model} robot)",
+        f"Scenario `{scenario.name}` ({crowd}, {scenario.robot_model} robot{fov})",
         "",
         "| mode | episodes | success | collision | timeout | mean steps (success) "
         "| min separation (median) | plan_total ms (median / p99) | ssa ms (median) |",

@@ -13,6 +13,7 @@ message names the parameter), 3 a node died or did not answer, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import uuid
@@ -66,6 +67,13 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-max", type=float, help="maximum agent velocity component, m/s")
     p.add_argument("--sensor-range", type=float, help="lidar range, m")
     p.add_argument("--beams", type=int, help="lidar beam count")
+    p.add_argument(
+        "--fov",
+        type=float,
+        metavar="DEG",
+        help="lidar field of view centred on the heading, degrees (default 360); without --beams "
+        "the beams keep the full scan's angular increment (180 -> 181 beams of 1 degree)",
+    )
     p.add_argument("--robot-model", choices=("unicycle", "holonomic"), help="robot dynamics")
 
 
@@ -90,14 +98,21 @@ def _add_graph_args(p: argparse.ArgumentParser, *, record_default: str) -> None:
 
 
 def _scenario_from(args: argparse.Namespace) -> Scenario:
+    fov_rad = None if args.fov is None else math.radians(args.fov)
+    beams = args.beams
+    if fov_rad is not None and beams is None and fov_rad < 2 * math.pi:
+        full = SCENARIOS[args.scenario].n_beams if args.scenario in SCENARIOS else 0
+        # The same increment as the full circle's, with a beam on each end of the sector.
+        beams = round(full * fov_rad / (2 * math.pi)) + 1
     return get_scenario(
         args.scenario,
+        fov_rad=fov_rad,
         n_agents=args.agents,
         range_noise_sigma_m=args.noise,
         speed_min_mps=args.speed_min,
         speed_max_mps=args.speed_max,
         sensor_range_m=args.sensor_range,
-        n_beams=args.beams,
+        n_beams=beams,
         robot_model=args.robot_model,
     )
 

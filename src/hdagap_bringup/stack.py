@@ -158,6 +158,17 @@ STACK_PROFILES: dict[str, StackParams] = {"paper": StackParams(), "human": _huma
 """The stack-parameter profile a scenario names (``Scenario.stack_profile``)."""
 
 
+def scan_sector(scan: LaserScanData, yaw_rad: float) -> tuple[float, float] | None:
+    """First and last beam bearing in ``odom`` of a scan covering a sector, ``None`` for a full
+    circle (beams spanning 2 pi to within half an increment)."""
+    n = len(scan.ranges_m)
+    increment = abs(scan.angle_increment_rad)
+    if n == 0 or abs(n * increment - 2 * np.pi) < 0.5 * increment:
+        return None
+    ends = sorted((scan.angle_min_rad, scan.angle_min_rad + scan.angle_increment_rad * (n - 1)))
+    return (yaw_rad + ends[0], yaw_rad + ends[1])
+
+
 class TrackingCore:
     """Scan + odometry -> confirmed tracks (the tracking node's work).
 
@@ -175,7 +186,14 @@ class TrackingCore:
         """Update the tracks with one scan taken at ``odom``'s pose; returns the track table."""
         c0 = time.perf_counter()
         detections, covariances = detect_agents_with_covariance(scan, odom, self.detector)
-        self.tracker.update(detections, scan.stamp_s, odom.position, scan.range_max_m, covariances)
+        self.tracker.update(
+            detections,
+            scan.stamp_s,
+            odom.position,
+            scan.range_max_m,
+            covariances,
+            sensor_sector_rad=scan_sector(scan, odom.yaw_rad),
+        )
         tracks = self.tracker.tracks()
         self.timings_s["detect_track"].append(time.perf_counter() - c0)
         return tracks

@@ -80,6 +80,12 @@ class ReplayGrid:
     ped_id: npt.NDArray[np.int64]
     xy_m: FloatArray
 
+    def first_rows(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        """Grid step and position at which each person's replay begins."""
+        step = np.repeat(np.arange(self.n_steps), np.diff(self.offsets))
+        _, first = np.unique(self.ped_id, return_index=True)
+        return step[first], self.xy_m[first]
+
     def at(self, k: int) -> tuple[npt.NDArray[np.int64], FloatArray]:
         """Ids (sorted) and positions of the people present at grid step ``k``."""
         if not 0 <= k < self.n_steps:
@@ -112,6 +118,7 @@ def replay_grid(name: str, dt_s: float) -> ReplayGrid:
     step = np.concatenate(steps)
     ped = np.concatenate(ids)
     xy = np.concatenate(xys)
+    # Sorted by grid step, then id: the people of a step are a contiguous run, ids ascending.
     order = np.lexsort((ped, step))
     offsets = np.searchsorted(step[order], np.arange(n_steps + 1))
     return ReplayGrid(dt_s, start_s, n_steps, offsets.astype(np.int64), ped[order], xy[order])

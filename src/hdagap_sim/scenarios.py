@@ -57,9 +57,13 @@ class Scenario:
     respawn_clearance_robot_m: float = 0.25
     collision_distance_m: float = 0.05
     # Recorded crowds: each episode draws its start time (on the dt grid) such that no person
-    # comes within spawn_clearance_start_m of the start during the first start_clear_s, and,
-    # with mirror_crossing, whether it runs from the goal to the start instead.
+    # comes within spawn_clearance_start_m of the start during the first start_clear_s and no
+    # person's recording begins within appear_clearance_m of the straight crossing during the
+    # first appear_window_s (they would materialise next to the robot), and, with
+    # mirror_crossing, whether it runs from the goal to the start instead.
     start_clear_s: float = 0.0
+    appear_clearance_m: float = 0.0
+    appear_window_s: float = 0.0
     mirror_crossing: bool = False
     # Sensor
     sensor_range_m: float = 0.2
@@ -90,6 +94,8 @@ class Scenario:
             "robot_model": self.robot_model in ("unicycle", "holonomic"),
             "crowd": self.crowd in ("random", *SEQUENCES),
             "start_clear_s": self.start_clear_s >= 0,
+            "appear_clearance_m": self.appear_clearance_m >= 0,
+            "appear_window_s": self.appear_window_s >= 0,
             "stack_profile": self.stack_profile in STACK_PROFILE_NAMES,
             "v_max_mps": self.v_max_mps > 0,
             "accel_max_mps2": self.accel_max_mps2 > 0,
@@ -156,6 +162,8 @@ def _recorded(name: str, start: tuple[float, float], goal: tuple[float, float]) 
         collision_distance_m=0.5,
         spawn_clearance_start_m=1.5,
         start_clear_s=2.0,
+        appear_clearance_m=1.0,
+        appear_window_s=20.0,
         mirror_crossing=True,
         sensor_range_m=8.0,
         range_noise_sigma_m=0.02,

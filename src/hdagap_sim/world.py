@@ -82,7 +82,9 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
 
     The mirror flag is drawn first, then start steps uniformly over those that leave the whole
     episode inside the recording, until one keeps every person at least
-    ``spawn_clearance_start_m`` from the start throughout the first ``start_clear_s``.
+    ``spawn_clearance_start_m`` from the start throughout the first ``start_clear_s`` and has
+    no person's replay begin within ``appear_clearance_m`` of the straight crossing during the
+    first ``appear_window_s``.
 
     Raises:
         RuntimeError: no such start time in ``_MAX_SAMPLING_ROUNDS`` draws.
@@ -101,9 +103,12 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
     if last_start < 0:
         raise RuntimeError(f"recording {sc.crowd!r} is shorter than {sc.max_steps} steps")
     clear_steps = round(sc.start_clear_s / sc.dt_s)
+    appear_steps = _appearances_near(grid, start, goal, sc.appear_clearance_m)
+    window = round(sc.appear_window_s / sc.dt_s)
     for _ in range(_MAX_SAMPLING_ROUNDS):
         k0 = int(rng.integers(0, last_start + 1))
-        if _start_is_clear(grid, k0, clear_steps, start, sc.spawn_clearance_start_m):
+        appears = np.any((appear_steps >= k0) & (appear_steps <= k0 + window))
+        if not appears and _start_is_clear(grid, k0, clear_steps, start, sc.spawn_clearance_start_m):
             return Crossing(
                 start_xy_m=(float(start[0]), float(start[1])),
                 start_yaw_rad=float(np.arctan2(*(goal - start)[::-1])),
@@ -113,6 +118,20 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
                 mirrored=mirrored,
             )
     raise RuntimeError(f"no start time of {sc.crowd!r} keeps the start {start} clear")
+
+
+def _appearances_near(
+    grid: ReplayGrid, start: FloatArray, goal: FloatArray, clearance_m: float
+) -> npt.NDArray[np.int64]:
+    """Grid steps at which a person's replay begins within ``clearance_m`` of the segment."""
+    if clearance_m <= 0:
+        return np.zeros(0, dtype=np.int64)
+    steps, xy = grid.first_rows()
+    length = float(np.hypot(*(goal - start)))
+    along = (goal - start) / length
+    s = np.clip((xy - start) @ along, 0.0, length)
+    off = np.hypot(*(xy - (start + s[:, None] * along)).T)
+    return steps[off < clearance_m]
 
 
 def _start_is_clear(

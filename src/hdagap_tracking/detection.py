@@ -259,7 +259,10 @@ def _segment(
     angles = scan.angle_min_rad + scan.angle_increment_rad * beam
     points = ranges[beam] * np.exp(1j * angles)
     # A lone return far from both neighbours, which are close to each other, is an outlier
-    # (3 sigma: one beam in 370); left in, it would cut its agent in two.
+    # (3 sigma: one beam in 370); left in, it would cut its agent in two. A partial scan's end
+    # points have a neighbour on one side only (none across the uncovered sector).
+    increment = abs(scan.angle_increment_rad)
+    circular = abs(n_beams * increment - 2 * math.pi) < _FULL_CIRCLE_TOL * increment
     index = np.arange(len(beam))
     prv, nxt = (index - 1) % len(beam), (index + 1) % len(beam)
     threshold = params.jump_threshold_m
@@ -268,6 +271,8 @@ def _segment(
         & (np.abs(points - points[nxt]) > threshold)
         & (np.abs(points[nxt] - points[prv]) <= threshold)
     )
+    if not circular:
+        outlier[[0, -1]] = False
     beam, angles, points = beam[~outlier], angles[~outlier], points[~outlier]
     if len(beam) < params.min_beams:
         return np.zeros(0, dtype=complex), np.zeros(0), np.zeros(0, dtype=np.intp)
@@ -283,9 +288,8 @@ def _segment(
         near_limit & near_limit[nxt], params.max_censored_gap_beams, params.max_gap_beams
     )
     link = (free_between <= max_free) & (np.abs(points[nxt] - points) <= threshold)
-    increment = abs(scan.angle_increment_rad)
     breaks = np.flatnonzero(~link)
-    if abs(n_beams * increment - 2 * math.pi) >= _FULL_CIRCLE_TOL * increment:
+    if not circular:
         link[-1] = False
     elif len(breaks) > 0:
         # Start the sequence right after a break: every run is then contiguous, including one

@@ -17,7 +17,8 @@ Each scan's detections update a set of constant-velocity Kalman tracks
 4. **Misses.** A missed tentative track is deleted. A missed confirmed track is *expected to be
    seen* when its predicted nearest point lies well inside the sensor range and no detection
    explains its absence: none is nearer along its bearing (occlusion), none is within two radii
-   (agents pass through each other and the detector may see one blob). After
+   (agents pass through each other and the detector may see one blob), and, for a scan that
+   covers only a sector, the whole agent lies inside that sector. After
    ``max_misses`` consecutive such misses the track is deleted. Otherwise it coasts: its
    covariance grows by the model, and it is deleted once it has coasted ``max_coast_s`` or its
    position standard deviation exceeds ``max_position_sigma_m``.
@@ -149,6 +150,7 @@ class MultiTargetTracker:
         sensor_origin_xy_m: npt.ArrayLike,
         sensor_range_m: float,
         detection_cov_m2: FloatArray | None = None,
+        sensor_sector_rad: tuple[float, float] | None = None,
     ) -> None:
         """Advance to a scan and take in its detections.
 
@@ -159,6 +161,9 @@ class MultiTargetTracker:
             sensor_range_m: the scan's maximum range.
             detection_cov_m2: (k, 2, 2) covariances of the detections; by default
                 ``measurement_sigma_m^2 I``.
+            sensor_sector_rad: for a scan that covers only a sector, its first and last beam
+                bearing in ``odom`` (counter-clockwise); ``None`` for a full circle. Tracks not
+                wholly inside it are not expected to be seen: they coast.
         """
         prm = self.params
         z = np.asarray(detections_m, dtype=float).reshape(-1, 2)
@@ -180,7 +185,9 @@ class MultiTargetTracker:
         missed = _complement(track_rows, len(self._ids))
         r_used = self._merge_inflated(track_rows, z[det_rows], r[det_rows], missed)
         self._update_assigned(track_rows, z[det_rows], r_used, stamp_s)
-        self._count_misses(missed, z, np.asarray(sensor_origin_xy_m, dtype=float), sensor_range_m)
+        self._count_misses(
+            missed, z, np.asarray(sensor_origin_xy_m, dtype=float), sensor_range_m, sensor_sector_rad
+        )
         self._delete_stale(stamp_s)
         self._birth(_complement(det_rows, len(z)), z, r, stamp_s)
 
@@ -242,7 +249,12 @@ class MultiTargetTracker:
         )
 
     def _count_misses(
-        self, rows: np.ndarray, z: FloatArray, origin: FloatArray, sensor_range_m: float
+        self,
+        rows: np.ndarray,
+        z: FloatArray,
+        origin: FloatArray,
+        sensor_range_m: float,
+        sector_rad: tuple[float, float] | None,
     ) -> None:
         """Count misses of tracks expected to be seen; delete missed tentative tracks."""
         if len(rows) == 0:
@@ -252,6 +264,14 @@ class MultiTargetTracker:
         rel = self._x[rows, 0] + 1j * self._x[rows, 1] - complex(origin[0], origin[1])
         dist = np.abs(rel)
         in_range = dist - prm.agent_radius_m < sensor_range_m - prm.visibility_margin_m
+        if sector_rad is not None:
+            # Bearing from the sector's middle, and the half-angle the agent subtends (all of it
+            # within reach when the sensor is inside it).
+            first, last = sector_rad
+            middle = complex(np.cos(0.5 * (first + last)), np.sin(0.5 * (first + last)))
+            off_middle = np.abs(np.angle(rel * middle.conjugate()))
+            half_width = np.arcsin(np.minimum(prm.agent_radius_m / np.maximum(dist, 1e-12), 1.0))
+            in_range &= off_middle + half_width <= 0.5 * (last - first)
         explained = np.zeros(len(rows), dtype=bool)
         if len(z) > 0:
             det_rel = z[:, 0] + 1j * z[:, 1] - complex(origin[0], origin[1])

@@ -79,3 +79,16 @@ def test_bad_configuration_exits_2(capsys):
     assert main(["bench", "--scenario", "nope", "--episodes", "1"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
     assert main(["bench", "--agents", "-3", "--episodes", "1"]) == 2
+
+
+def test_real_crowd_bench_runs_the_human_profile_with_fov(tmp_path):
+    path = tmp_path / "eth.json"
+    args = ["bench", "--scenario", "eth", "--episodes", "2", "--seed", "1", "--no-progress"]
+    assert main([*args, "--fov", "180", "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    params = r["scenario_params"]
+    assert params["crowd"] == "eth" and params["stack_profile"] == "human"
+    # 180 degrees at the full scan's 1 degree increment: a beam on each edge.
+    assert params["n_beams"] == 181 and params["fov_rad"] == pytest.approx(3.14159265)
+    assert r["counters"]["plans"] > 0 and r["counters"]["tracker_tracker.confirmations"] > 0
+    assert [e["outcome"] for e in r["per_episode"]] != [] and r["episodes"] == 2

@@ -300,3 +300,23 @@ def test_stale_fastdds_files_are_found_and_live_ones_kept(tmp_path: Path) -> Non
             "fast_datasharing_01.0f.40.ec.39.30.af.24.00.00.00.00_0.0.14.3",
         ]
     )
+
+
+def test_a_scenario_stack_profile_reaches_the_in_process_stack_and_the_nodes() -> None:
+    from hdagap_bringup.graph import node_parameters
+    from hdagap_bringup.stack import STACK_PROFILES, StackParams
+    from hdagap_sim.scenarios import get_scenario
+
+    eth = get_scenario("eth")
+    stack = StackParams.for_scenario(eth)
+    assert stack.detector.agent_radius_m == 0.3 == stack.tracker.agent_radius_m
+    assert stack.detector.range_noise_sigma_m == 0.02
+    assert stack.planner.v_max_mps == 1.0 and stack.ssa == STACK_PROFILES["human"].ssa
+    tracking = node_parameters(eth, stack, "tracking")
+    assert tracking["detector.agent_radius_m"] == 0.3
+    assert tracking["detector.jump_threshold_m"] == STACK_PROFILES["human"].detector.jump_threshold_m
+    assert node_parameters(eth, stack, "safety")["ssa.d_min_m"] == stack.ssa.d_min_m
+    assert node_parameters(eth, stack, "sim")["scenario.crowd"] == "eth"
+    # The paper profile is the stack's own defaults.
+    paper = StackParams.for_scenario(get_scenario("paper-50"))
+    assert paper.ssa == StackParams().ssa and paper.planner.gap == StackParams().planner.gap

@@ -38,3 +38,20 @@ def test_bad_input_names_the_parameter():
     with pytest.raises(ValueError, match="unknown scenario parameter"):
         get_scenario("paper-20", colour="red")
     assert set(SCENARIOS) >= {"paper-20", "paper-50"}
+
+
+def test_real_crowd_presets_are_human_scale_and_paper_100_is_paper_50_with_more_agents():
+    for name in ("eth", "hotel"):
+        s = get_scenario(name)
+        assert s.crowd == name and s.stack_profile == "human"
+        assert (s.agent_radius_m, s.collision_distance_m) == (0.3, 0.5)  # robot radius 0.2 m
+        assert (s.sensor_range_m, s.range_noise_sigma_m, s.n_beams) == (8.0, 0.02, 360)
+        assert s.v_max_mps == 1.0 and s.mirror_crossing
+        assert not s.in_goal(*s.start_xy_m) and s.in_goal(*s.goal_xy_m)
+    p100, p50 = get_scenario("paper-100"), get_scenario("paper-50")
+    assert p100.n_agents == 100
+    assert p100.with_overrides(name="paper-50", n_agents=50) == p50
+    with pytest.raises(ValueError, match="crowd"):
+        get_scenario("paper-20", crowd="zara")
+    with pytest.raises(ValueError, match="stack_profile"):
+        get_scenario("paper-20", stack_profile="giant")

@@ -508,3 +508,33 @@ def test_detect_and_track_agents_crossing_the_sensor(lidar: SimulatedLidar, seed
     assert np.sqrt(np.mean(np.square(errors))) < 0.01
     assert np.sqrt(np.mean(np.square(velocity_errors))) < 0.004
     assert tracker.counters.values["tracker.confirmations"] == 4
+
+
+def test_track_outside_a_partial_scan_coasts_while_one_inside_is_deleted_on_misses() -> None:
+    rng = np.random.default_rng(60)
+    tracker = MultiTargetTracker()
+    ahead, behind = np.array([0.1, 0.0]), np.array([-0.1, 0.0])
+    t = confirm(tracker, np.vstack([ahead, behind]), rng)
+    ids = nearest_ids(tracker.tracks(), np.vstack([ahead, behind]))
+    forward_half = (-np.pi / 2, np.pi / 2)
+    for k in range(1, 10):
+        t += DT_S
+        tracker.update(np.zeros((0, 2)), t, ORIGIN, 0.2, sensor_sector_rad=forward_half)
+        alive = set(by_id(tracker.tracks()))
+        assert (ids[0] in alive) == (k < 3), k
+        assert ids[1] in alive, k
+    assert tracker.counters.values["tracker.deletions_missed"] == 1
+
+
+def test_track_on_the_edge_of_a_partial_scan_is_not_expected_to_be_seen() -> None:
+    rng = np.random.default_rng(61)
+    tracker = MultiTargetTracker()
+    # Centre 5 degrees inside the sector's edge, but its 0.05 m radius at 0.1 m reaches 30
+    # degrees beyond: part of it is outside the scan.
+    edge = 0.1 * np.array([[np.cos(np.radians(85)), np.sin(np.radians(85))]])
+    t = confirm(tracker, edge, rng)
+    for _ in range(10):
+        t += DT_S
+        tracker.update(np.zeros((0, 2)), t, ORIGIN, 0.2, sensor_sector_rad=(-np.pi / 2, np.pi / 2))
+    assert len(tracker.tracks()) == 1
+    assert tracker.counters.values.get("tracker.deletions_missed", 0) == 0

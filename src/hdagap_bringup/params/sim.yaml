@@ -15,12 +15,17 @@ sim:
       start_yaw_rad: 1.5707963267948966
       goal_box_x_m: [0.3, 0.4]
       goal_box_y_m: [0.9, 1.0]
+      crowd: random
       agent_radius_m: 0.05
       speed_min_mps: 0.005
       speed_max_mps: 0.02
       spawn_clearance_start_m: 0.2
       respawn_clearance_robot_m: 0.25
       collision_distance_m: 0.05
+      start_clear_s: 0.0
+      appear_clearance_m: 0.0
+      appear_window_s: 0.0
+      mirror_crossing: false
       sensor_range_m: 0.2
       range_noise_sigma_m: 0.01
       n_beams: 360
@@ -29,6 +34,7 @@ sim:
       v_max_mps: 0.02
       accel_max_mps2: 0.1
       yaw_rate_max_radps: 2.0
+      stack_profile: paper
     seed: 0
     lockstep: false
     real_time_factor: 1.0
