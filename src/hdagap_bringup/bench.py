@@ -135,7 +135,8 @@ def _pct(x: float) -> str:
 def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> str:
     """Outcomes per mode, shaped like the paper's tables I and II, plus compute times."""
     crowd = f"{scenario.n_agents} agents" if scenario.crowd == "random" else "recorded people"
-    fov = "" if scenario.fov_rad >= 2 * math.pi - 1e-9 else f", {math.degrees(scenario.fov_rad):g} deg lidar"
+    partial = scenario.fov_rad < 2 * math.pi - 1e-9
+    fov = f", {math.degrees(scenario.fov_rad):g} deg lidar" if partial else ""
     lines = [
         f"Scenario `{scenario.name}` ({crowd}, {scenario.robot_model} robot{fov})",
         "",

@@ -114,7 +114,8 @@ def replay_grid(name: str, dt_s: float) -> ReplayGrid:
         tk = start_s + k * dt_s
         steps.append(k)
         ids.append(np.full(len(k), rec.ped_id[rows[0]]))
-        xys.append(np.column_stack([np.interp(tk, t, rec.xy_m[rows, 0]), np.interp(tk, t, rec.xy_m[rows, 1])]))
+        xy = rec.xy_m[rows]
+        xys.append(np.column_stack([np.interp(tk, t, xy[:, 0]), np.interp(tk, t, xy[:, 1])]))
     step = np.concatenate(steps)
     ped = np.concatenate(ids)
     xy = np.concatenate(xys)

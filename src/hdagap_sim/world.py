@@ -108,7 +108,8 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
     for _ in range(_MAX_SAMPLING_ROUNDS):
         k0 = int(rng.integers(0, last_start + 1))
         appears = np.any((appear_steps >= k0) & (appear_steps <= k0 + window))
-        if not appears and _start_is_clear(grid, k0, clear_steps, start, sc.spawn_clearance_start_m):
+        clear = _start_is_clear(grid, k0, clear_steps, start, sc.spawn_clearance_start_m)
+        if not appears and clear:
             return Crossing(
                 start_xy_m=(float(start[0]), float(start[1])),
                 start_yaw_rad=float(np.arctan2(*(goal - start)[::-1])),
@@ -147,9 +148,8 @@ def _start_is_clear(
 def episode_crossing(scenario: Scenario, seed: int) -> Crossing:
     """The crossing the world of ``(scenario, seed)`` runs (without building the world)."""
     if scenario.crowd == "random":
-        return Crossing(
-            scenario.start_xy_m, scenario.start_yaw_rad, scenario.goal_box_x_m, scenario.goal_box_y_m
-        )
+        sc = scenario
+        return Crossing(sc.start_xy_m, sc.start_yaw_rad, sc.goal_box_x_m, sc.goal_box_y_m)
     agent_seq, _ = np.random.SeedSequence(seed).spawn(2)
     return draw_crossing(scenario, np.random.default_rng(agent_seq))
 

@@ -185,9 +185,8 @@ class MultiTargetTracker:
         missed = _complement(track_rows, len(self._ids))
         r_used = self._merge_inflated(track_rows, z[det_rows], r[det_rows], missed)
         self._update_assigned(track_rows, z[det_rows], r_used, stamp_s)
-        self._count_misses(
-            missed, z, np.asarray(sensor_origin_xy_m, dtype=float), sensor_range_m, sensor_sector_rad
-        )
+        origin = np.asarray(sensor_origin_xy_m, dtype=float)
+        self._count_misses(missed, z, origin, sensor_range_m, sensor_sector_rad)
         self._delete_stale(stamp_s)
         self._birth(_complement(det_rows, len(z)), z, r, stamp_s)
 

@@ -314,7 +314,8 @@ def test_a_scenario_stack_profile_reaches_the_in_process_stack_and_the_nodes() -
     assert stack.planner.v_max_mps == 1.0 and stack.ssa == STACK_PROFILES["human"].ssa
     tracking = node_parameters(eth, stack, "tracking")
     assert tracking["detector.agent_radius_m"] == 0.3
-    assert tracking["detector.jump_threshold_m"] == STACK_PROFILES["human"].detector.jump_threshold_m
+    human = STACK_PROFILES["human"]
+    assert tracking["detector.jump_threshold_m"] == human.detector.jump_threshold_m
     assert node_parameters(eth, stack, "safety")["ssa.d_min_m"] == stack.ssa.d_min_m
     assert node_parameters(eth, stack, "sim")["scenario.crowd"] == "eth"
     # The paper profile is the stack's own defaults.
