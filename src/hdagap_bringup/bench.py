@@ -13,6 +13,7 @@ planner — ``dagap``, ``dagap_cfs``, ``full``) and the peers (:data:`~hdagap_br
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 import platform
@@ -163,8 +164,11 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
 
     The planning column is hdagap's ``plan_total``, or for ``orca`` its per-step ORCA solve.
     """
+    crowd = f"{scenario.n_agents} agents" if scenario.crowd == "random" else "recorded people"
+    partial = scenario.fov_rad < 2 * math.pi - 1e-9
+    fov = f", {math.degrees(scenario.fov_rad):g} deg lidar" if partial else ""
     lines = [
-        f"Scenario `{scenario.name}` ({scenario.n_agents} agents, {scenario.robot_model} robot)",
+        f"Scenario `{scenario.name}` ({crowd}, {scenario.robot_model} robot{fov})",
         "",
         "| mode | episodes | success | collision | timeout | mean steps (success) "
         "| min separation (median) | plan_total ms (median / p99) | ssa ms (median) |",

@@ -62,6 +62,7 @@ from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py.validation import InvalidParametersError
 from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import SCENARIOS, Scenario, get_scenario
+from hdagap_sim.world import episode_crossing
 
 EXIT_BAD_CONFIG = 2
 EXIT_NODE_FAILED = 3
@@ -78,6 +79,13 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-max", type=float, help="maximum agent velocity component, m/s")
     p.add_argument("--sensor-range", type=float, help="lidar range, m")
     p.add_argument("--beams", type=int, help="lidar beam count")
+    p.add_argument(
+        "--fov",
+        type=float,
+        metavar="DEG",
+        help="lidar field of view centred on the heading, degrees (default 360); without --beams "
+        "the beams keep the full scan's angular increment (180 -> 181 beams of 1 degree)",
+    )
     p.add_argument("--robot-model", choices=("unicycle", "holonomic"), help="robot dynamics")
 
 
@@ -102,6 +110,7 @@ def _add_graph_args(p: argparse.ArgumentParser, *, record_default: str) -> None:
 
 
 SCENARIO_FLAGS = {
+    "fov_rad": "--fov",
     "n_agents": "--agents",
     "range_noise_sigma_m": "--noise",
     "speed_min_mps": "--speed-min",
@@ -124,13 +133,22 @@ def _scenario_from(args: argparse.Namespace) -> Scenario:
     """
     if args.seed < 0:
         raise ParameterError("bringup", "--seed", f"must be >= 0, got {args.seed}")
+    if args.fov is not None and not 0 < args.fov <= 360:
+        raise ParameterError("bringup", "--fov", f"must be in (0, 360] degrees, got {args.fov}")
+    fov_rad = None if args.fov is None else math.radians(args.fov)
+    beams = args.beams
+    if fov_rad is not None and beams is None and fov_rad < 2 * math.pi:
+        full = SCENARIOS[args.scenario].n_beams if args.scenario in SCENARIOS else 0
+        # The same increment as the full circle's, with a beam on each end of the sector.
+        beams = round(full * fov_rad / (2 * math.pi)) + 1
     overrides = {
+        "fov_rad": fov_rad,
         "n_agents": args.agents,
         "range_noise_sigma_m": args.noise,
         "speed_min_mps": args.speed_min,
         "speed_max_mps": args.speed_max,
         "sensor_range_m": args.sensor_range,
-        "n_beams": args.beams,
+        "n_beams": beams,
         "robot_model": args.robot_model,
     }
     if args.scenario not in SCENARIOS:
@@ -509,7 +527,9 @@ def _cmd_run(args: argparse.Namespace, scenario: Scenario) -> int:
         keep_run_dir=keep,
         domain_id=args.domain_id,
         default_domain_id=0 if args.nodes else None,
-        goal_xy_m=scenario_of(params["sim"]).goal_xy_m if "sim" in params else scenario.goal_xy_m,
+        goal_xy_m=episode_crossing(
+            scenario_of(params["sim"]) if "sim" in params else scenario, args.seed
+        ).goal_xy_m,
         label=label,
         status=not args.no_status,
     )

@@ -53,9 +53,9 @@ def run_episode(
     model = scenario.make_robot_model()
     stack: NavigationStack | PeerStack
     if isinstance(params, PeerParams):
-        stack = PeerStack(params, model, scenario.goal_xy_m, scenario.dt_s)
+        stack = PeerStack(params, model, world.goal_xy_m, scenario.dt_s)
     else:
-        stack = NavigationStack(params, model, scenario.goal_xy_m, scenario.dt_s)
+        stack = NavigationStack(params, model, world.goal_xy_m, scenario.dt_s)
     robot_xy = [world.robot.position]
     agents_xy = [world.agent_xy_m.copy()] if keep_trace else None
     window = FailureWindow(

@@ -68,6 +68,8 @@ BAD_FLAGS = {
     "infinite rate": (["run", "--rate", "inf"], "--rate"),
     "NaN rate": (["run", "--rate", "nan"], "--rate"),
     "negative noise": (["run", "--noise", "-0.01"], "--noise"),
+    "zero field of view": (["bench", "--fov", "0"], "--fov"),
+    "field of view over a turn": (["run", "--fov", "400"], "--fov"),
     "negative agents": (["bench", "--agents", "-3"], "--agents"),
     "too few beams": (["episode", "--beams", "2"], "--beams"),
     "speed range": (["bench", "--speed-max", "0.001"], "--speed-max"),
