@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import rclpy
@@ -115,9 +115,11 @@ def live_statistics(node: str, statistics: dict[str, Any]) -> dict[str, Any]:
     return {"node": node, "timings_ms": timings, "counters": dict(statistics.get("counters", {}))}
 
 
-def qos_for(topic: str, spec: QosSpec | None = None) -> QoSProfile:
+def qos_for(
+    topic: str, spec: QosSpec | None = None, role: Literal["reader", "writer"] = "reader"
+) -> QoSProfile:
     """The contract's QoS for a topic (or an explicit spec for a topic outside it)."""
-    return qos_profile(spec if spec is not None else TOPICS_BY_NAME[topic].qos)
+    return qos_profile(spec if spec is not None else TOPICS_BY_NAME[topic].qos, role=role)
 
 
 class GraphNode(Node):
@@ -166,7 +168,7 @@ class GraphNode(Node):
 
     def publisher(self, msg_type: type[Any], topic: str, spec: QosSpec | None = None) -> Publisher:
         """A publisher with the contract's QoS."""
-        return self.create_publisher(msg_type, topic, qos_for(topic, spec))
+        return self.create_publisher(msg_type, topic, qos_for(topic, spec, role="writer"))
 
     def number(self, name: str) -> float:
         """A numeric parameter of this node."""

@@ -492,7 +492,9 @@ class Monitor:
         self.node_stats: dict[str, dict[str, Any]] = {}
         self.playback: Any = None
         self.cmd_topic = remaps.get(CMD_VEL, CMD_VEL)
-        self.cmd_pub = self.node.create_publisher(Twist, self.cmd_topic, qos_for(CMD_VEL))
+        self.cmd_pub = self.node.create_publisher(
+            Twist, self.cmd_topic, qos_for(CMD_VEL, role="writer")
+        )
         self.node.create_subscription(
             Odometry, remaps.get(ODOM, ODOM), self._on_odom, qos_for(ODOM)
         )

@@ -119,7 +119,7 @@ class _Playback:
             self.node.get_logger().warning(f"skipping {topic}: {err}")
             return
         spec = TOPICS_BY_NAME.get(topic)
-        qos = qos_profile(spec.qos if spec is not None else RELIABLE_QOS)
+        qos = qos_profile(spec.qos if spec is not None else RELIABLE_QOS, role="writer")
         self.publishers[topic] = self.node.create_publisher(cls, topic, qos)
         self.report.published[topic] = 0
 

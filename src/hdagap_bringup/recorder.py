@@ -83,7 +83,7 @@ class RecorderNode(Node):
                 message_class(spec.type_name),
                 spec.name,
                 partial(self._on_message, channel, spec, starts_with_stamp(spec.type_name)),
-                qos_profile(spec.qos, min_depth=RECORDER_DEPTH),
+                qos_profile(spec.qos, min_depth=RECORDER_DEPTH, role="recorder"),
                 raw=True,
             )
             if spec.name == ODOM:

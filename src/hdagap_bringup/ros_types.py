@@ -7,7 +7,7 @@ The ROS 2 wheels do not ship ``rosidl_runtime_py``; :func:`message_class` does w
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import Any, Literal
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -45,22 +45,35 @@ def message_class(type_name: str) -> type[Any]:
     return cls
 
 
-def qos_profile(spec: QosSpec, *, min_depth: int = 0) -> QoSProfile:
+def qos_profile(
+    spec: QosSpec,
+    *,
+    min_depth: int = 0,
+    role: Literal["reader", "writer", "recorder"] = "reader",
+) -> QoSProfile:
     """An rclpy QoS profile for a topic of the contract.
 
     Args:
         spec: the topic's reliability, depth and durability.
         min_depth: a floor for the history depth (the recorder buffers more than a node).
+        role: who uses it. With ``spec.recorder_history``, writers are transient local with
+            that much history and the recorder reads transient local; other readers stay
+            volatile (a volatile reader matches a transient-local writer and gets only new
+            messages).
     """
+    depth = max(spec.depth, min_depth)
+    transient = spec.transient_local
+    if spec.recorder_history and role != "reader":
+        transient = True
+        if role == "writer":
+            depth = max(depth, spec.recorder_history)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=max(spec.depth, min_depth),
+        depth=depth,
         reliability=(
             ReliabilityPolicy.BEST_EFFORT
             if spec.reliability == "best_effort"
             else ReliabilityPolicy.RELIABLE
         ),
-        durability=(
-            DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local else DurabilityPolicy.VOLATILE
-        ),
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
     )

@@ -36,16 +36,23 @@ class QosSpec:
         reliability: ``best_effort`` for sensor data, ``reliable`` otherwise.
         depth: history depth (keep-last).
         transient_local: whether late joiners get the last message (latched, e.g. the goal).
+        recorder_history: for topics only the graph's own nodes write: writers keep this many
+            messages for a late-matching recorder (transient local), which subscribes transient
+            local; the nodes' readers stay volatile, so they never see old messages. 0: off.
     """
 
     reliability: Literal["reliable", "best_effort"] = "reliable"
     depth: int = 10
     transient_local: bool = False
+    recorder_history: int = 0
 
 
 SENSOR_QOS = QosSpec("best_effort", depth=5)
 RELIABLE_QOS = QosSpec("reliable", depth=10)
 LATCHED_QOS = QosSpec("reliable", depth=1, transient_local=True)
+NODE_OUTPUT_QOS = QosSpec("reliable", depth=10, recorder_history=100)
+"""Reliable, and kept for the recorder: DDS discovery under load can match a writer with the
+recorder only after the writer's first messages went out; this history delivers them then."""
 
 
 @dataclass(frozen=True)
@@ -62,13 +69,13 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(ODOM, "nav_msgs/msg/Odometry", RELIABLE_QOS),
     TopicSpec(GOAL_POSE, "geometry_msgs/msg/PoseStamped", LATCHED_QOS),
     TopicSpec(CLOCK, "rosgraph_msgs/msg/Clock", RELIABLE_QOS),
-    TopicSpec(CMD_VEL, "geometry_msgs/msg/Twist", RELIABLE_QOS),
-    TopicSpec(TRACKS, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
-    TopicSpec(SAFE_DISTANCES, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
-    TopicSpec(PLAN, "nav_msgs/msg/Path", RELIABLE_QOS),
-    TopicSpec(MARKERS, "visualization_msgs/msg/MarkerArray", RELIABLE_QOS),
-    TopicSpec(GROUND_TRUTH, "sensor_msgs/msg/PointCloud2", RELIABLE_QOS),
-    TopicSpec(CLEARANCE, "std_msgs/msg/Float64", RELIABLE_QOS),
+    TopicSpec(CMD_VEL, "geometry_msgs/msg/Twist", NODE_OUTPUT_QOS),
+    TopicSpec(TRACKS, "sensor_msgs/msg/PointCloud2", NODE_OUTPUT_QOS),
+    TopicSpec(SAFE_DISTANCES, "sensor_msgs/msg/PointCloud2", NODE_OUTPUT_QOS),
+    TopicSpec(PLAN, "nav_msgs/msg/Path", NODE_OUTPUT_QOS),
+    TopicSpec(MARKERS, "visualization_msgs/msg/MarkerArray", NODE_OUTPUT_QOS),
+    TopicSpec(GROUND_TRUTH, "sensor_msgs/msg/PointCloud2", NODE_OUTPUT_QOS),
+    TopicSpec(CLEARANCE, "std_msgs/msg/Float64", NODE_OUTPUT_QOS),
 )
 """Every topic of the graph, all recorded. ``/tf`` is not among them: no tf2_msgs wheel exists,
 so the recorder writes it itself from ``/odom``. :data:`GROUND_TRUTH` and :data:`CLEARANCE` (the

@@ -196,11 +196,27 @@ class SimNode(GraphNode):
                 topics = set()
             if not wanted <= topics:
                 missing.append(name)
+        # Visible in the graph is not yet matched: what the simulator publishes before its
+        # subscribers' readers have matched its writers is lost to them (and to the recording).
+        for topic, publisher in self.contract_publishers():
+            wanted = sum(topic in SUBSCRIPTIONS.get(name, ()) for name in self.expected_nodes)
+            matched = publisher.get_subscription_count()
+            if matched < wanted:
+                missing.append(f"{wanted - matched} reader(s) of {topic}")
         if self.lockstep and not self.stamped_cmd_sub.get_publisher_count():
             missing.append(f"a {STAMPED_CMD_TOPIC} publisher")
         if self.done_sub is not None and not self.done_sub.get_publisher_count():
             missing.append(f"a {PLANNER_DONE_TOPIC} publisher")
         return missing
+
+    def contract_publishers(self) -> list[tuple[str, Any]]:
+        """The simulator's publishers of contract topics, by topic."""
+        pubs = [(CLOCK, self.clock_pub), (ODOM, self.odom_pub), (SCAN, self.scan_pub)]
+        if self.truth_pub is not None:
+            pubs.append((GROUND_TRUTH, self.truth_pub))
+        if self.clearance_pub is not None:
+            pubs.append((CLEARANCE, self.clearance_pub))
+        return pubs
 
     def advance(self, cmd: VelocityCommand) -> None:
         self.yaw_rate_radps = cmd.angular_z_radps
