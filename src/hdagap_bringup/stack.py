@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hdagap_msgs_py.kinematics import RobotModel
-from hdagap_msgs_py.scan_check import MEANING, ScanSanitizer
+from hdagap_msgs_py.scan_check import MEANING, ScanSanitizer, covers_full_circle
 from hdagap_msgs_py.types import (
     STOP,
     Counters,
@@ -173,8 +173,7 @@ def scan_sector(scan: LaserScanData, yaw_rad: float) -> tuple[float, float] | No
     """First and last beam bearing in ``odom`` of a scan covering a sector, ``None`` for a full
     circle (beams spanning 2 pi to within half an increment)."""
     n = len(scan.ranges_m)
-    increment = abs(scan.angle_increment_rad)
-    if n == 0 or abs(n * increment - 2 * np.pi) < 0.5 * increment:
+    if n == 0 or covers_full_circle(n, scan.angle_increment_rad):
         return None
     ends = sorted((scan.angle_min_rad, scan.angle_min_rad + scan.angle_increment_rad * (n - 1)))
     return (yaw_rad + ends[0], yaw_rad + ends[1])
