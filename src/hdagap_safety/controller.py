@@ -147,10 +147,12 @@ class SafetyController:
             preferred = sample_plan(plan, t_s + dt_s)[1]
         limits = self.model.limits
         turn_rate = limits.yaw_rate_max_radps if isinstance(self.model, UnicycleModel) else math.inf
+        # As in the SSA, a track that is not finite says nothing about where to go.
+        finite = np.all(np.isfinite(agents_xy), axis=1) & np.all(np.isfinite(agents_vel), axis=1)
         v_escape, _ = escape_velocity(
             state,
-            agents_xy,
-            agents_vel,
+            agents_xy[finite],
+            agents_vel[finite],
             preferred,
             self.ssa.params.escape,
             v_max_mps=limits.v_max_mps,

@@ -121,3 +121,18 @@ def test_controller_escapes_a_pincer_that_the_ssa_alone_waits_in() -> None:
     collision_distance_m = 0.05
     assert _pincer_min_distance(escape=False) < collision_distance_m
     assert _pincer_min_distance(escape=True) > collision_distance_m
+
+
+def test_escape_ignores_tracks_that_are_not_finite() -> None:
+    controller = SafetyController(UNICYCLE, goal_xy=(0.0, 1.0))
+    tracks = empty_tracks(3)
+    tracks["x"], tracks["y"] = [0.0, 0.0, np.nan], [0.09, -0.09, 0.0]
+    tracks["vy"] = [-0.02, 0.02, np.inf]
+    plan = Plan(0.0, DT_S, np.column_stack([np.zeros(11), 0.0019 * np.arange(11)]))
+    cmd, info = controller.step(
+        RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0), plan, tracks, 0.0, DT_S
+    )
+    assert info.infeasible and controller.counters.values["escape"] == 1
+    # At rest in the pincer it turns (at the yaw-rate limit) toward a way out, finite throughout.
+    assert np.isfinite([cmd.linear_x_mps, cmd.angular_z_radps]).all()
+    assert abs(cmd.angular_z_radps) == pytest.approx(UNICYCLE.limits.yaw_rate_max_radps)
