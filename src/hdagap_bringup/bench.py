@@ -218,7 +218,11 @@ def build_report(
         "scenario_params": {k: v for k, v in scenario.__dict__.items()},
         "seed": seed,
         "command": " ".join(command),
-        "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
+        "machine": {
+            "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+        },
     }
     if len(reports) == 1:
         (mode, report), = reports.items()

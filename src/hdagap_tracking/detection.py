@@ -72,8 +72,9 @@ class DetectorParams:
         range_noise_sigma_m: standard deviation of the range noise (the paper's 0.01 m); scales
             the residual tests and the detection covariance.
         jump_threshold_m: consecutive hit points further apart than this start a new segment
-            (a lone point this far from both neighbours is dropped as an outlier). Points on one circle are a few mm
-            apart, the difference of two noisy ranges has a standard deviation of 0.014 m, so
+            (a lone point this far from both neighbours is dropped as an outlier). Points on
+            one circle are a few mm apart, the difference of two noisy ranges has a standard
+            deviation of 0.014 m, so
             0.06 m (4.2 sigma) rarely cuts an agent in two; an agent behind a smaller jump is
             separated by the split test.
         max_gap_beams: beams without a return bridged inside a segment (invalid readings,

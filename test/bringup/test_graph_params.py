@@ -187,7 +187,7 @@ def test_in_process_bench_applies_parameter_files(tmp_path: Path) -> None:
     )
     assert bench_stack_params(scenario, "full", []) == StackParams.for_scenario(scenario, "full")
     path.write_text("planner:\n  ros__parameters:\n    planner:\n      mode: sgap\n")
-    with pytest.raises(ParameterError, match="planner.mode"):
+    with pytest.raises(ParameterError, match=r"planner\.mode"):
         bench_stack_params(scenario, "full", [path])
 
 

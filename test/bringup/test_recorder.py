@@ -96,7 +96,10 @@ def messages(i):
 rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
 node = rclpy.create_node("fixture_publisher")
 classes = {t: type(m) for t, m in messages(0).items()}
-pubs = {t: node.create_publisher(classes[t], t, qos_profile(TOPICS_BY_NAME[t].qos, role="writer")) for t in topics}
+pubs = {
+    t: node.create_publisher(classes[t], t, qos_profile(TOPICS_BY_NAME[t].qos, role="writer"))
+    for t in topics
+}
 deadline = time.monotonic() + 15
 while any(p.get_subscription_count() == 0 for p in pubs.values()):
     if time.monotonic() > deadline:
