@@ -147,8 +147,15 @@ class GraphNode(Node):
         check_node(name, self.params)
         self.exit_code: int | None = None
         self.callbacks_run = 0
+        self.rejected_tables = 0
         self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
         self._stats_due = time.monotonic() + STATS_PERIOD_S
+
+    def reject(self, why: str) -> None:
+        """Drop a message that is not what its topic carries: counted in ``rejected_tables``,
+        warned at most every 10 s."""
+        self.rejected_tables += 1
+        self.get_logger().warn(why, throttle_duration_sec=10.0)
 
     def subscribe(
         self,

@@ -58,7 +58,6 @@ class PlannerNode(GraphNode):
         self.safe: dict[int, PointCloud2] = {}
         self.last: tuple[int, Path | None] | None = None
         self.dropped_tracks = 0
-        self.rejected_tables = 0
         self.plan_pub = self.publisher(Path, PLAN)
         self.markers_pub = (
             self.publisher(MarkerArray, MARKERS) if self.params["publish_markers"] else None
@@ -96,11 +95,6 @@ class PlannerNode(GraphNode):
         if self.tracks is not None:
             self.dropped_tracks += 1
         self.tracks = (stamp_ns, tracks, time.monotonic())
-
-    def reject(self, why: str) -> None:
-        """Drop a table that is not what its topic carries (counted, warned every 10 s)."""
-        self.rejected_tables += 1
-        self.get_logger().warn(why, throttle_duration_sec=10.0)
 
     def on_safe_distances(self, msg: PointCloud2) -> None:
         self.safe[codecs.table_stamp_ns(msg)] = msg

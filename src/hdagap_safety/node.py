@@ -60,7 +60,6 @@ class SafetyNode(GraphNode):
         self.last: tuple[int, Twist] | None = None
         self.plan_stamps: deque[int] = deque(maxlen=64)
         self.dropped_tracks = 0
-        self.rejected_tracks = 0
         self.cmd_pub = self.publisher(Twist, CMD_VEL)
         self.stamped_pub = (
             self.publisher(TwistStamped, STAMPED_CMD_TOPIC, RELIABLE_QOS)
@@ -86,8 +85,7 @@ class SafetyNode(GraphNode):
         try:
             tracks = codecs.decode_tracks(msg)
         except ValueError as err:
-            self.rejected_tracks += 1
-            self.get_logger().warn(f"track table rejected: {err}", throttle_duration_sec=10.0)
+            self.reject(f"track table rejected: {err}")
             return
         if self.last is not None and stamp_ns < self.last[0]:
             self.get_logger().warn(
@@ -145,7 +143,7 @@ class SafetyNode(GraphNode):
         counters = dict(self.core.counters.values)
         counters.update({f"safety_{k}": v for k, v in self.core.controller.counters.values.items()})
         counters["safety_dropped_tracks"] = self.dropped_tracks
-        counters["safety_rejected_tracks"] = self.rejected_tracks
+        counters["safety_rejected_tracks"] = self.rejected_tables
         return {"timings_s": self.core.timings_s, "counters": counters}
 
 

@@ -25,7 +25,6 @@ class UncertaintyNode(GraphNode):
         super().__init__("uncertainty", default_parameters("uncertainty"))
         self.analysis = uncertainty_params(self.params)
         self.timings_s: dict[str, list[float]] = {"uncertainty": []}
-        self.rejected_tracks = 0
         self.safe_pub = self.publisher(PointCloud2, SAFE_DISTANCES)
         self.subscribe(PointCloud2, TRACKS, self.on_tracks)
 
@@ -34,8 +33,7 @@ class UncertaintyNode(GraphNode):
         try:
             tracks = codecs.decode_tracks(msg)
         except ValueError as err:
-            self.rejected_tracks += 1
-            self.get_logger().warn(f"track table rejected: {err}", throttle_duration_sec=10.0)
+            self.reject(f"track table rejected: {err}")
             return
         c0 = time.perf_counter()
         safe = robust_safe_distances(tracks, self.analysis, s_from_ns(stamp_ns))
@@ -45,7 +43,7 @@ class UncertaintyNode(GraphNode):
     def statistics(self) -> dict[str, Any]:
         return {
             "timings_s": self.timings_s,
-            "counters": {"uncertainty_rejected_tracks": self.rejected_tracks},
+            "counters": {"uncertainty_rejected_tracks": self.rejected_tables},
         }
 
 
