@@ -43,8 +43,29 @@ STACK_PROFILE_NAMES = ("paper", "human")
 among people); defined in :data:`hdagap_bringup.stack.STACK_PROFILES`."""
 
 
+class GoalBox:
+    """The goal box of a dataclass with ``goal_box_x_m`` and ``goal_box_y_m`` intervals (m)."""
+
+    goal_box_x_m: tuple[float, float]
+    goal_box_y_m: tuple[float, float]
+
+    @property
+    def goal_xy_m(self) -> tuple[float, float]:
+        """Centre of the goal box: the planner's target."""
+        return (
+            0.5 * (self.goal_box_x_m[0] + self.goal_box_x_m[1]),
+            0.5 * (self.goal_box_y_m[0] + self.goal_box_y_m[1]),
+        )
+
+    def in_goal(self, x_m: float, y_m: float) -> bool:
+        return (
+            self.goal_box_x_m[0] <= x_m <= self.goal_box_x_m[1]
+            and self.goal_box_y_m[0] <= y_m <= self.goal_box_y_m[1]
+        )
+
+
 @dataclass(frozen=True)
-class Scenario:
+class Scenario(GoalBox):
     """Everything that defines an episode family, in SI units."""
 
     name: str
@@ -118,19 +139,6 @@ class Scenario:
             goal_box_y_m=INCREASING_PAIR,
         )
 
-    @property
-    def goal_xy_m(self) -> tuple[float, float]:
-        """Centre of the goal box: the planner's target."""
-        return (
-            0.5 * (self.goal_box_x_m[0] + self.goal_box_x_m[1]),
-            0.5 * (self.goal_box_y_m[0] + self.goal_box_y_m[1]),
-        )
-
-    def in_goal(self, x_m: float, y_m: float) -> bool:
-        return (
-            self.goal_box_x_m[0] <= x_m <= self.goal_box_x_m[1]
-            and self.goal_box_y_m[0] <= y_m <= self.goal_box_y_m[1]
-        )
 
     @property
     def robot_limits(self) -> RobotLimits:

@@ -34,7 +34,7 @@ from hdagap_msgs_py.types import (
 )
 from hdagap_sim.lidar import cast_scan
 from hdagap_sim.recorded import ReplayGrid, replay_grid
-from hdagap_sim.scenarios import Scenario
+from hdagap_sim.scenarios import GoalBox, Scenario
 
 Outcome = Literal["running", "success", "collision", "timeout"]
 
@@ -43,7 +43,7 @@ _MAX_SAMPLING_ROUNDS = 1000
 
 
 @dataclass(frozen=True)
-class Crossing:
+class Crossing(GoalBox):
     """Where an episode starts and ends (``odom``): the scenario's, or mirrored.
 
     Attributes:
@@ -62,19 +62,6 @@ class Crossing:
     start_step: int = 0
     mirrored: bool = False
 
-    @property
-    def goal_xy_m(self) -> tuple[float, float]:
-        """Centre of the goal box: the planner's target."""
-        return (
-            0.5 * (self.goal_box_x_m[0] + self.goal_box_x_m[1]),
-            0.5 * (self.goal_box_y_m[0] + self.goal_box_y_m[1]),
-        )
-
-    def in_goal(self, x_m: float, y_m: float) -> bool:
-        return (
-            self.goal_box_x_m[0] <= x_m <= self.goal_box_x_m[1]
-            and self.goal_box_y_m[0] <= y_m <= self.goal_box_y_m[1]
-        )
 
 
 def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
