@@ -50,6 +50,7 @@ import yaml
 
 from hdagap_bringup.graph import NODES
 from hdagap_bringup.mcap_io import Recording
+from hdagap_bringup.orchestrator import child_processes
 from hdagap_sim.scenarios import get_scenario
 
 STATUS_TIME = re.compile(r"\| t\s+([0-9.]+) s \|")
@@ -80,19 +81,10 @@ def soak_parameters(sim_s: float) -> tuple[dict[str, Any], int]:
 def children(pid: int) -> dict[int, str]:
     """Node processes of the orchestrator ``pid``: pid -> node name."""
     found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            if int(stat.rsplit(")", 1)[1].split()[1]) != pid:
-                continue
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except (OSError, IndexError, ValueError):
-            continue
-        if b"-m" in argv:
-            module = argv[argv.index(b"-m") + 1].decode()
-            found[int(entry.name)] = MODULE_TO_NODE.get(module, module)
+    for child, argv in child_processes(pid).items():
+        if "-m" in argv[:-1]:
+            module = argv[argv.index("-m") + 1]
+            found[child] = MODULE_TO_NODE.get(module, module)
     return found
 
 

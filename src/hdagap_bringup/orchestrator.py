@@ -168,6 +168,23 @@ def _unlink(path: Path) -> bool:
 # --- ROS domain ----------------------------------------------------------------------------------
 
 
+def child_processes(pid: int) -> dict[int, list[str]]:
+    """The live child processes of ``pid`` (from ``/proc``): pid -> argv."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            if int(stat.rsplit(")", 1)[1].split()[1]) != pid:
+                continue
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue
+        found[int(entry.name)] = [arg.decode() for arg in argv if arg]
+    return found
+
+
 @contextlib.contextmanager
 def free_domain_id() -> Iterator[int]:
     """A ROS domain id in 1..100 that no other run holds, held until the context ends

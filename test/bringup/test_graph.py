@@ -40,7 +40,12 @@ from sensor_msgs.msg import LaserScan
 
 from hdagap_bringup.episode import run_episode
 from hdagap_bringup.node_runtime import qos_for
-from hdagap_bringup.orchestrator import fastdds_shm_names, free_domain_id, stale_fastdds_shm
+from hdagap_bringup.orchestrator import (
+    child_processes,
+    fastdds_shm_names,
+    free_domain_id,
+    stale_fastdds_shm,
+)
 from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.topics import CMD_VEL, ODOM, PLAN, SCAN, TOPICS
@@ -90,20 +95,7 @@ def finish(process: subprocess.Popen[str], timeout_s: float) -> tuple[int, str, 
 
 def children_of(pid: int) -> dict[int, str]:
     """Child processes of ``pid``: pid -> command line."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == pid:
-                found[int(entry.name)] = (
-                    (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-                )
-        except (OSError, IndexError, ValueError):
-            continue
-    return found
+    return {child: " ".join(argv) for child, argv in child_processes(pid).items()}
 
 
 def domain_ports(names: set[str], domain_id: int) -> set[str]:
