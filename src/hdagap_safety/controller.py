@@ -22,7 +22,7 @@ from hdagap_msgs_py.kinematics import RobotModel, UnicycleModel
 from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
 from hdagap_safety.escape import escape_velocity
 from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
-from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams
+from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams, finite_agents
 
 COUNTER_NAMES = ("steps", "modified", "infeasible", "escape", "no_plan", "goal_stop")
 """Counters kept by :class:`SafetyController` (all present from the start, at 0; also
@@ -148,7 +148,7 @@ class SafetyController:
         limits = self.model.limits
         turn_rate = limits.yaw_rate_max_radps if isinstance(self.model, UnicycleModel) else math.inf
         # As in the SSA, a track that is not finite says nothing about where to go.
-        finite = np.all(np.isfinite(agents_xy), axis=1) & np.all(np.isfinite(agents_vel), axis=1)
+        finite = finite_agents(agents_xy, agents_vel)
         v_escape, _ = escape_velocity(
             state,
             agents_xy[finite],

@@ -142,6 +142,11 @@ def safety_index_lie_derivatives(
     return lf, lg
 
 
+def finite_agents(agents_xy: FloatArray, agents_vel: FloatArray) -> np.ndarray:
+    """Which agents have a finite position and velocity (the others say nothing usable)."""
+    return np.isfinite(agents_xy).all(axis=1) & np.isfinite(agents_vel).all(axis=1)
+
+
 def control_scale(model: RobotModel) -> FloatArray:
     """Full-scale magnitude of each control component of ``model``.
 
@@ -198,7 +203,7 @@ class SSAFilter:
         u_clipped = np.clip(u_ref, lo, hi)
         agents_xy = np.asarray(agents_xy, dtype=float).reshape(-1, 2)
         agents_vel = np.asarray(agents_vel, dtype=float).reshape(-1, 2)
-        finite = np.isfinite(agents_xy).all(axis=1) & np.isfinite(agents_vel).all(axis=1)
+        finite = finite_agents(agents_xy, agents_vel)
         n_ignored = int(np.count_nonzero(~finite))
         agents_xy, agents_vel = agents_xy[finite], agents_vel[finite]
         if len(agents_xy) == 0:
