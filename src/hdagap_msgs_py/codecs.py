@@ -15,6 +15,7 @@ memory order, so the packed rows are the array's own bytes: :func:`encode_table`
 from __future__ import annotations
 
 import array
+import functools
 import sys
 from collections.abc import Sequence
 
@@ -89,8 +90,15 @@ def decode_clock(msg: Clock) -> int:
 # --- typed tables -----------------------------------------------------------------------------
 
 
-def table_fields(dtype: np.dtype) -> list[PointField]:
-    """The ``PointField`` layout of a packed structured dtype (sub-arrays flattened).
+FieldSpec = tuple[str, int, int, int]
+"""One ``PointField`` as data: name, offset, datatype, count."""
+
+
+@functools.lru_cache(maxsize=64)
+def table_layout(dtype: np.dtype) -> tuple[FieldSpec, ...]:
+    """The ``PointField`` layout of a packed structured dtype (sub-arrays flattened), as data.
+
+    Cached per dtype: the codecs of every message of a topic share it.
 
     Raises:
         ValueError: the dtype is not structured, is padded, or has a column type PointCloud2
@@ -98,7 +106,7 @@ def table_fields(dtype: np.dtype) -> list[PointField]:
     """
     if dtype.names is None or dtype.fields is None:
         raise ValueError(f"a typed table needs a structured dtype, not {dtype}")
-    fields: list[PointField] = []
+    fields: list[FieldSpec] = []
     end = 0
     for name in dtype.names:
         column, offset = dtype.fields[name][:2]
@@ -107,34 +115,46 @@ def table_fields(dtype: np.dtype) -> list[PointField]:
             raise ValueError(f"column {name!r}: {column.base} has no PointField type")
         if offset != end:
             raise ValueError(f"column {name!r}: the dtype is padded (offset {offset}, not {end})")
+        datatype = _POINT_FIELD_TYPES[base]
         if column.shape:
             widths = [len(str(n - 1)) for n in column.shape]
             for flat, index in enumerate(np.ndindex(column.shape)):
                 suffix = "".join(f"{i:0{w}d}" for i, w in zip(index, widths, strict=True))
-                fields.append(
-                    PointField(
-                        name=f"{name}_{suffix}",
-                        offset=offset + flat * base.itemsize,
-                        datatype=_POINT_FIELD_TYPES[base],
-                        count=1,
-                    )
-                )
+                fields.append((f"{name}_{suffix}", offset + flat * base.itemsize, datatype, 1))
         else:
-            fields.append(
-                PointField(name=name, offset=offset, datatype=_POINT_FIELD_TYPES[base], count=1)
-            )
+            fields.append((name, offset, datatype, 1))
         end = offset + column.itemsize
-    return fields
+    return tuple(fields)
+
+
+def table_fields(dtype: np.dtype) -> list[PointField]:
+    """The ``PointField`` layout of a packed structured dtype (new objects; see
+    :func:`table_layout`)."""
+    return [
+        PointField(name=name, offset=offset, datatype=datatype, count=count)
+        for name, offset, datatype, count in table_layout(dtype)
+    ]
+
+
+@functools.lru_cache(maxsize=64)
+def _shared_fields(dtype: np.dtype) -> tuple[PointField, ...]:
+    # Building some twenty PointField objects per message cost more than the rest of encoding
+    # and decoding a track table together (about 55 us of 70); the tables :func:`encode_table`
+    # makes share these, read-only.
+    return tuple(table_fields(dtype))
 
 
 def encode_table(table: np.ndarray, stamp_ns: int, frame_id: str) -> PointCloud2:
-    """A structured array as a PointCloud2 typed table (one row per record)."""
+    """A structured array as a PointCloud2 typed table (one row per record).
+
+    The message's ``PointField`` objects are shared by every table of the same dtype: treat
+    them as read-only (they are copied into the middleware when the message is published)."""
     rows = np.ascontiguousarray(table)
     msg = PointCloud2()
     msg.header = header(stamp_ns, frame_id)
     msg.height = 1
     msg.width = len(rows)
-    msg.fields = table_fields(rows.dtype)
+    msg.fields = list(_shared_fields(rows.dtype))
     msg.is_bigendian = sys.byteorder == "big"
     msg.point_step = rows.dtype.itemsize
     msg.row_step = rows.dtype.itemsize * len(rows)
@@ -149,8 +169,8 @@ def decode_table(msg: PointCloud2, dtype: np.dtype) -> np.ndarray:
     Raises:
         ValueError: the message's fields or sizes are not those of ``dtype``.
     """
-    expected = [(f.name, f.offset, f.datatype, f.count) for f in table_fields(dtype)]
-    actual = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    expected = table_layout(dtype)
+    actual = tuple((f.name, f.offset, f.datatype, f.count) for f in msg.fields)
     if actual != expected:
         raise ValueError(
             f"PointCloud2 fields {[f[0] for f in actual]} do not match the table layout "

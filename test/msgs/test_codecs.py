@@ -253,3 +253,15 @@ def test_message_types() -> None:
     assert isinstance(codecs.encode_odometry(RobotState(0, 0, 0, 0, 0)), Odometry)
     assert isinstance(codecs.encode_tracks(empty_tracks(), 0), PointCloud2)
     assert isinstance(codecs.encode_twist(VelocityCommand()), Twist)
+
+
+def test_table_fields_are_fresh_objects_and_encoding_is_unaffected_by_their_mutation() -> None:
+    fields = codecs.table_fields(TRACK_DTYPE)
+    assert [f.name for f in fields][:6] == ["id", "x", "y", "vx", "vy", "radius"]
+    assert fields[6].name == "cov_00" and fields[-1].name == "cov_33" and len(fields) == 22
+    fields[0].name = "changed"
+    tracks = np.zeros(3, dtype=TRACK_DTYPE)
+    tracks["id"] = [4, 5, 6]
+    msg = codecs.encode_tracks(tracks, 7)
+    assert msg.fields[0].name == "id"
+    assert codecs.decode_tracks(msg)["id"].tolist() == [4, 5, 6]
