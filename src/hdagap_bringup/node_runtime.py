@@ -2,7 +2,7 @@
 
 A node subclasses :class:`GraphNode`: it declares its parameters from
 :func:`hdagap_bringup.graph.default_parameters`, stores what its callbacks receive, and does its
-work in :meth:`GraphNode.poll`, which :func:`run_node` calls after every batch of callbacks. The
+work in :meth:`GraphNode.poll`, which :func:`run_node` calls after every callback. The
 loop is a plain ``spin_once`` loop on an ``EventsExecutor`` under our own SIGINT / SIGTERM flag
 (rclpy's default signal path races under load): a signal, or a node that sets ``exit_code``,
 ends it; then the node's :meth:`GraphNode.shutdown` runs (e.g. a zero ``/cmd_vel``), its
@@ -123,7 +123,7 @@ def qos_for(
 
 
 class GraphNode(Node):
-    """A node of the graph: declared parameters, counted callbacks, a poll step, statistics.
+    """A node of the graph: declared parameters, callbacks, a poll step, statistics.
 
     Attributes:
         params: the node's parameter values, by flat name (after ``--params-file``).
@@ -146,7 +146,6 @@ class GraphNode(Node):
             self.params[pname] = _plain(param.value)
         check_node(name, self.params)
         self.exit_code: int | None = None
-        self.callbacks_run = 0
         self.rejected_tables = 0
         self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
         self._stats_due = time.monotonic() + STATS_PERIOD_S
@@ -164,14 +163,8 @@ class GraphNode(Node):
         callback: Callable[[MsgT], None],
         spec: QosSpec | None = None,
     ) -> Subscription:
-        """Subscribe with the contract's QoS (or ``spec`` for a topic outside the contract);
-        the callback is counted for :func:`run_node`."""
-
-        def counted(msg: MsgT) -> None:
-            self.callbacks_run += 1
-            callback(msg)
-
-        return self.create_subscription(msg_type, topic, counted, qos_for(topic, spec))
+        """Subscribe with the contract's QoS (or ``spec`` for a topic outside the contract)."""
+        return self.create_subscription(msg_type, topic, callback, qos_for(topic, spec))
 
     def publisher(self, msg_type: type[Any], topic: str, spec: QosSpec | None = None) -> Publisher:
         """A publisher with the contract's QoS."""
@@ -186,7 +179,8 @@ class GraphNode(Node):
         return integer(self.params, name, self.get_name())
 
     def poll(self) -> None:
-        """The node's work on what the callbacks stored (called after each batch of them)."""
+        """The node's work on what the callbacks stored (called after each of them, and at least
+        every :meth:`poll_timeout_s`)."""
 
     def poll_timeout_s(self) -> float:
         """How long the loop may wait for a message before calling :meth:`poll` anyway."""
@@ -240,14 +234,11 @@ def run_node(factory: Callable[[], GraphNode], argv: list[str] | None = None) ->
             return EXIT_BAD_CONFIG
         executor.add_node(node)
         while not stop.is_set and node.exit_code is None:
+            # One callback (or none, at the time-out) per turn: the executor hands events over
+            # in the order they arrived, so poll() has seen everything that came before this
+            # one. Draining with spin_once(0) until nothing is left cost ~90 us per idle call,
+            # on the scan -> /cmd_vel path of every hop.
             executor.spin_once(timeout_sec=node.poll_timeout_s())
-            # Drain whatever else is ready, so that poll() sees everything that has arrived
-            # (a plan published long before the tracks of its step, say).
-            while True:
-                before = node.callbacks_run
-                executor.spin_once(timeout_sec=0.0)
-                if node.callbacks_run == before:
-                    break
             node.poll()
             node.publish_statistics_if_due()
         return EXIT_OK if node.exit_code is None else node.exit_code
