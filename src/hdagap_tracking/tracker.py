@@ -24,8 +24,11 @@ Each scan's detections update a set of constant-velocity Kalman tracks
    position standard deviation exceeds ``max_position_sigma_m``.
 5. **Birth.** Each detection left unassigned starts a tentative track at rest with velocity
    standard deviation ``initial_velocity_sigma_mps`` (agents' components reach 0.02 m/s), unless
-   it lies within one radius of a confirmed track: such a detection is a fragment of that agent,
-   or an agent the scan cannot yet tell from it. Ids are never reused.
+   it lies within one radius of a confirmed track that explains it: inside that track's gate,
+   beside the detection the track was assigned (a fragment of its agent), or between it and
+   another confirmed track (one blob of both). A detection that no track near it can explain is
+   an agent walking out of a blob it formed with an untracked one: it gets a track at once, not
+   only once it is a radius away. Ids are never reused.
 
 Only ``(detections, stamp, sensor origin, range)`` go in: no ground truth.
 """
@@ -181,23 +184,34 @@ class MultiTargetTracker:
             )
         self._stamp_s = stamp_s
 
-        track_rows, det_rows = self._associate(z, r)
+        track_rows, det_rows, gated = self._associate(z, r)
+        fragments = self._fragments(z, gated, track_rows)
         missed = _complement(track_rows, len(self._ids))
         r_used = self._merge_inflated(track_rows, z[det_rows], r[det_rows], missed)
         self._update_assigned(track_rows, z[det_rows], r_used, stamp_s)
         origin = np.asarray(sensor_origin_xy_m, dtype=float)
         self._count_misses(missed, z, origin, sensor_range_m, sensor_sector_rad)
         self._delete_stale(stamp_s)
-        self._birth(_complement(det_rows, len(z)), z, r, stamp_s)
+        unassigned = _complement(det_rows, len(z))
+        suppressed = fragments[unassigned]
+        self.counters.incr("tracker.births_suppressed", int(np.count_nonzero(suppressed)))
+        self._birth(unassigned[~suppressed], z, r, stamp_s)
 
     @property
     def _confirmed(self) -> npt.NDArray[np.bool_]:
         return self._hits >= self.params.confirm_hits
 
-    def _associate(self, z: FloatArray, r: FloatArray) -> tuple[np.ndarray, np.ndarray]:
-        """Gated one-to-one assignment: (track rows, detection rows) of the assigned pairs."""
+    def _associate(
+        self, z: FloatArray, r: FloatArray
+    ) -> tuple[np.ndarray, np.ndarray, npt.NDArray[np.bool_]]:
+        """Gated one-to-one assignment: (track rows, detection rows) of the assigned pairs, and
+        the (tracks, detections) gate matrix."""
         if len(self._ids) == 0 or len(z) == 0:
-            return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+            return (
+                np.zeros(0, dtype=int),
+                np.zeros(0, dtype=int),
+                np.zeros((len(self._ids), len(z)), dtype=bool),
+            )
         y = z[None, :, :] - self._x[:, None, :2]
         s = self._p[:, None, :2, :2] + r[None, :, :, :]
         det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
@@ -211,7 +225,31 @@ class MultiTargetTracker:
         cost = np.where(gated, d2 + np.log(det), _UNASSIGNABLE)
         rows, cols = linear_sum_assignment(cost)
         ok = gated[rows, cols]
-        return rows[ok], cols[ok]
+        return rows[ok], cols[ok], gated
+
+    def _fragments(
+        self, z: FloatArray, gated: npt.NDArray[np.bool_], assigned: np.ndarray
+    ) -> npt.NDArray[np.bool_]:
+        """Detections that may be a fragment of a confirmed track, or the blob of several.
+
+        A detection is one when it lies within one radius of a confirmed track's predicted
+        centre and that track explains it: it is inside the track's gate, or the track was
+        assigned another detection (the rest of its agent), or a second confirmed track lies
+        within two radii of it too (one blob of both agents). Left over by the assignment, such
+        a detection starts no track. Next to a single confirmed track that got no detection and
+        cannot explain it, a detection does: the track has lost what it saw (an agent walking
+        out of the blob it formed with an untracked one, which the track stays with).
+        """
+        confirmed = self._confirmed
+        if len(z) == 0 or not confirmed.any():
+            return np.zeros(len(z), dtype=bool)
+        radius = self.params.agent_radius_m
+        dist = np.hypot(*(z[None, :] - self._x[confirmed, None, :2]).transpose(2, 0, 1))
+        seen = np.zeros(len(self._ids), dtype=bool)
+        seen[assigned] = True
+        blob_of_several = np.count_nonzero(dist < 2 * radius, axis=0) >= 2
+        explains = gated[confirmed] | seen[confirmed, None] | blob_of_several[None, :]
+        return np.any((dist < radius) & explains, axis=0)
 
     def _merge_inflated(
         self, rows: np.ndarray, z: FloatArray, r: FloatArray, missed: np.ndarray
@@ -299,14 +337,6 @@ class MultiTargetTracker:
 
     def _birth(self, cols: np.ndarray, z: FloatArray, r: FloatArray, stamp_s: float) -> None:
         prm = self.params
-        if len(cols) == 0:
-            return
-        confirmed_xy = self._x[self._confirmed, :2]
-        if len(confirmed_xy) > 0:
-            near = np.hypot(*(z[cols, None] - confirmed_xy[None]).transpose(2, 0, 1)).min(axis=1)
-            fragment = near < prm.agent_radius_m
-            self.counters.incr("tracker.births_suppressed", int(np.count_nonzero(fragment)))
-            cols = cols[~fragment]
         n = len(cols)
         if n == 0:
             return

@@ -540,3 +540,27 @@ def test_track_on_the_edge_of_a_partial_scan_is_not_expected_to_be_seen() -> Non
         tracker.update(np.zeros((0, 2)), t, ORIGIN, 0.2, sensor_sector_rad=(-np.pi / 2, np.pi / 2))
     assert len(tracker.tracks()) == 1
     assert tracker.counters.values.get("tracker.deletions_missed", 0) == 0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_agent_walking_out_of_a_tracked_one_gets_its_own_track_at_once(seed: int) -> None:
+    # Agent B was hidden behind the tracked agent A (both at paper speeds), walks out through
+    # it toward the sensor and now hides A. Its detections leave A's gate within a few scans
+    # while still well inside A's radius: a track must start on B then, not only once B is a
+    # radius away from A's track (about 2 s later, too late at these distances).
+    rng = np.random.default_rng(60 + seed)
+    tracker = MultiTargetTracker()
+    a0, va = np.array([[0.15, -0.02]]), np.array([-0.005, 0.015])
+    for k in range(20):
+        tracker.update(noisy(a0 + k * DT_S * va, rng), k * DT_S, ORIGIN, WIDE_RANGE_M)
+    assert len(tracker.tracks()) == 1
+    t, a = 19 * DT_S, a0 + 19 * DT_S * va
+    vb = np.array([-0.03, -0.01])
+    for k in range(1, 15):
+        t += DT_S
+        b = a + k * DT_S * vb
+        tracker.update(noisy(b, rng), t, ORIGIN, 0.2)
+        if k >= 12:
+            # B is 4-5 cm from A (and from where A's track coasts), still inside A's radius.
+            assert np.hypot(*(k * DT_S * (vb - va))) < 0.05
+            assert np.min(np.hypot(*(track_xy(tracker.tracks()) - b).T)) < 0.01, k
