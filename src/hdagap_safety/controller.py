@@ -68,6 +68,7 @@ class SafetyController:
         self.goal_tolerance_m = goal_tolerance_m
         self.counters = Counters({name: 0 for name in COUNTER_NAMES})
         self._escaping = False
+        self._escape_heading: float | None = None
 
     def at_goal(self, state: RobotState) -> bool:
         """Whether the robot is within the goal tolerance (never without a goal)."""
@@ -124,6 +125,8 @@ class SafetyController:
             # Keep escaping until no safety index is active, or the plan would turn the robot
             # straight back into the trap it just left.
             self._escaping = info.n_active > 0
+        if not self._escaping:
+            self._escape_heading = None
         if info.modified:
             self.counters.incr("modified")
         if info.infeasible:
@@ -157,5 +160,7 @@ class SafetyController:
             self.ssa.params.escape,
             v_max_mps=limits.v_max_mps,
             turn_rate_radps=turn_rate,
+            previous_heading_rad=self._escape_heading,
         )
+        self._escape_heading = math.atan2(v_escape[1], v_escape[0])
         return self.reference.track_velocity(state, v_escape, dt_s)

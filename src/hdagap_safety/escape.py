@@ -12,10 +12,13 @@ agents (constant velocity, as the Kalman model predicts them) over ``horizon_s``
 turned to that heading at its yaw-rate limit and then drove at full speed, and returns the full-
 speed velocity along the best one. Headings whose clearance reaches ``clear_m`` count as equally
 good, and among those the one nearest the preferred direction (the plan's) wins, so the robot
-leaves the trap toward where it was going. The safety controller uses it as the SSA's reference
-on infeasible steps only: the SSA still filters it, and among the controls of least violation it
-returns the one nearest this reference (see :mod:`hdagap_safety.qp2d`), so the robot turns and
-drives out where the filter allows.
+leaves the trap toward where it was going. During an escape the previous step's heading is kept
+unless another's capped clearance is larger by ``switch_fraction * clear_m``: headings of about
+equal clearance on opposite sides otherwise alternate from step to step, and a unicycle that
+turns back and forth leaves in neither direction. The safety controller uses it as the SSA's
+reference on infeasible steps only: the SSA still filters it, and among the controls of least
+violation it returns the one nearest this reference (see :mod:`hdagap_safety.qp2d`), so the
+robot turns and drives out where the filter allows.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState
-from hdagap_msgs_py.validation import POSITIVE, at_least, require
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, at_least, require
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,8 @@ class EscapeParams:
         n_samples: time samples over the horizon.
         clear_m: a predicted clearance (centre distance) at least this large counts as escaped;
             among such headings the one nearest the preferred direction is taken.
+        switch_fraction: while escaping, the previous heading is kept unless another one's
+            clearance (capped at ``clear_m``) is larger by this fraction of ``clear_m``.
     """
 
     enabled: bool = True
@@ -46,6 +51,7 @@ class EscapeParams:
     n_headings: int = 36
     n_samples: int = 20
     clear_m: float = 0.1
+    switch_fraction: float = 0.1
 
     def __post_init__(self) -> None:
         require(
@@ -55,6 +61,7 @@ class EscapeParams:
             n_headings=at_least(4),
             n_samples=at_least(2),
             clear_m=POSITIVE,
+            switch_fraction=NON_NEGATIVE,
         )
 
 
@@ -116,6 +123,7 @@ def escape_velocity(
     *,
     v_max_mps: float,
     turn_rate_radps: float,
+    previous_heading_rad: float | None = None,
 ) -> tuple[FloatArray, float]:
     """Full-speed velocity along the best escape heading, and its predicted clearance.
 
@@ -128,6 +136,7 @@ def escape_velocity(
         params: escape parameters.
         v_max_mps: robot speed limit, m/s.
         turn_rate_radps: yaw-rate limit, rad/s (``inf`` for a holonomic robot).
+        previous_heading_rad: the heading chosen at the previous step of this escape, if any.
 
     Returns:
         ``(v_des (2,), clearance_m)``.
@@ -148,7 +157,12 @@ def escape_velocity(
     else:
         preferred = state.yaw_rad
     off = np.abs(np.angle(np.exp(1j * (headings - preferred))))
+    capped = np.minimum(clearance, params.clear_m)
     # Lexicographic: capped clearance first, then closeness to the preferred direction.
-    best = int(np.lexsort((off, -np.minimum(clearance, params.clear_m)))[0])
+    best = int(np.lexsort((off, -capped))[0])
+    if previous_heading_rad is not None:
+        kept = int(np.argmin(np.abs(np.angle(np.exp(1j * (headings - previous_heading_rad))))))
+        if capped[kept] + params.switch_fraction * params.clear_m >= capped[best]:
+            best = kept
     heading = headings[best]
     return v_max_mps * np.array([np.cos(heading), np.sin(heading)]), float(clearance[best])

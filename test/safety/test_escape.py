@@ -136,3 +136,34 @@ def test_escape_ignores_tracks_that_are_not_finite() -> None:
     # At rest in the pincer it turns (at the yaw-rate limit) toward a way out, finite throughout.
     assert np.isfinite([cmd.linear_x_mps, cmd.angular_z_radps]).all()
     assert abs(cmd.angular_z_radps) == pytest.approx(UNICYCLE.limits.yaw_rate_max_radps)
+
+
+def test_escape_keeps_its_heading_among_about_equal_ones() -> None:
+    # Robot at rest between two agents coming at it from +y and -y: leaving along +x or -x
+    # clears them equally (by symmetry), and neither reaches clear_m within the horizon. The
+    # first step picks one; a later step with the other side marginally better keeps it, and
+    # only a clearly better side (by more than switch_fraction * clear_m) makes it switch.
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
+    params = EscapeParams(horizon_s=4.0, clear_m=0.2, switch_fraction=0.1)
+    args = {"v_max_mps": 0.02, "turn_rate_radps": 2.0}
+    velocities = np.array([[0.0, -0.02], [0.0, 0.02]])
+
+    def heading(agents: np.ndarray, previous: float | None) -> float:
+        v, clearance = escape_velocity(
+            state, agents, velocities, None, params, previous_heading_rad=previous, **args
+        )
+        assert clearance < params.clear_m
+        return math.atan2(v[1], v[0])
+
+    symmetric = np.array([[0.0, 0.08], [0.0, -0.08]])
+    first = heading(symmetric, None)
+    assert abs(math.cos(first)) > 0.9  # out sideways, along +x or -x
+    # Shift both agents a little toward the side chosen: the other side is now slightly
+    # better, not enough to switch.
+    side = math.copysign(1.0, math.cos(first))
+    nudged = symmetric + np.array([0.003 * side, 0.0])
+    unheld = heading(nudged, None)
+    assert math.cos(unheld) * side < 0  # without the previous heading, it would switch
+    assert heading(nudged, first) == pytest.approx(first)
+    # Shifted far toward the chosen side, the other side wins despite the previous heading.
+    assert math.cos(heading(symmetric + np.array([0.04 * side, 0.0]), first)) * side < 0
