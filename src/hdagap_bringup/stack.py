@@ -346,7 +346,7 @@ class SafetyCore:
     robot brakes as without a plan, SSA-filtered); stale or non-finite odometry, or stale
     tracks, give a blind braking ramp from the last command. When no tracks come at all the
     node asks :meth:`idle` for that ramp. A step stamped before the previous one (the clock
-    jumped back) drops the plans, which belong to the old timeline.
+    jumped back) drops the plans and any escape in progress, which belong to the old timeline.
 
     Attributes:
         controller: reference tracking + SSA (its counters are the safety node's).
@@ -435,6 +435,7 @@ class SafetyCore:
             self._counters.incr("time_reset")
             self.active_plan, self._waiting = None, []
             self.staleness.reset()
+            self.controller.reset()
             self._last_command_s = None
         self._last_stamp_s = stamp_s
         # Half a step of slack: a stamp computed as t + latency may round either side of the

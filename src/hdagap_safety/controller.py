@@ -70,6 +70,17 @@ class SafetyController:
         self._escaping = False
         self._escape_heading: float | None = None
 
+    @property
+    def escaping(self) -> bool:
+        """Whether an escape (toward the escape heading) is in progress."""
+        return self._escaping
+
+    def reset(self) -> None:
+        """Forget the escape in progress (the clock jumped back: it belongs to another
+        timeline)."""
+        self._escaping = False
+        self._escape_heading = None
+
     def at_goal(self, state: RobotState) -> bool:
         """Whether the robot is within the goal tolerance (never without a goal)."""
         if self.goal_xy is None:

@@ -167,3 +167,16 @@ def test_escape_keeps_its_heading_among_about_equal_ones() -> None:
     assert heading(nudged, first) == pytest.approx(first)
     # Shifted far toward the chosen side, the other side wins despite the previous heading.
     assert math.cos(heading(symmetric + np.array([0.04 * side, 0.0]), first)) * side < 0
+
+
+def test_reset_ends_an_escape_in_progress() -> None:
+    controller = SafetyController(UNICYCLE, goal_xy=(0.0, 1.0))
+    tracks = empty_tracks(2)
+    tracks["x"], tracks["y"] = [0.0, 0.0], [0.09, -0.09]
+    tracks["vy"] = [-0.02, 0.02]
+    plan = Plan(0.0, DT_S, np.column_stack([np.zeros(11), 0.0019 * np.arange(11)]))
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
+    controller.step(state, plan, tracks, 0.0, DT_S)
+    assert controller.escaping
+    controller.reset()
+    assert not controller.escaping
