@@ -40,6 +40,7 @@ from hdagap_bringup.bench import (
     write_json,
 )
 from hdagap_bringup.graph import (
+    DEFAULT_SCENARIO,
     NODES,
     STACK_NODES,
     FlatParams,
@@ -68,6 +69,27 @@ EXIT_BAD_CONFIG = 2
 EXIT_NODE_FAILED = 3
 DEFAULT_RATE = 10.0
 LOCKSTEP_ODOM_WAIT_S = 60.0
+
+
+def _add_stack_scale_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        help="run the stack parameters of this scenario's robot, lidar and agents (e.g. eth: a "
+        "1.0 m/s robot, 8 m lidar, people of 0.3 m; default paper-20, the paper's scale); "
+        "--params files override them",
+    )
+
+
+def _stack_scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario whose stack parameters ``robot`` and ``replay --live-stack`` run."""
+    if args.scenario not in SCENARIOS:
+        raise ParameterError(
+            "bringup",
+            "--scenario",
+            f"unknown scenario {args.scenario!r}; known: {', '.join(sorted(SCENARIOS))}",
+        )
+    return get_scenario(args.scenario)
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -275,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--goal", type=float, nargs=2, metavar=("X", "Y"), help="goal in odom, m (else /goal_pose)"
     )
     robot.add_argument("--mode", default="full", choices=MODES)
+    _add_stack_scale_arg(robot)
     robot.add_argument(
         "--nodes", help=f"start only these of {','.join((*STACK_NODES, 'recorder'))}"
     )
@@ -289,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="play only /scan /odom /clock /goal_pose and run tracking -> safety on them",
     )
     replay.add_argument("--mode", default="full", choices=MODES)
+    _add_stack_scale_arg(replay)
     _add_graph_args(replay, record_default="--live-stack: default runs/<UTC time>/run.mcap")
 
     bench = sub.add_parser("bench", help="many episodes: in-process, or --graph through processes")
@@ -560,7 +584,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     run_dir, record, keep = _run_dir(args, recording="recorder" in nodes and not args.no_record)
     if record is None:
         nodes = tuple(n for n in nodes if n != "recorder")
-    scenario = get_scenario("paper-20")
+    scenario = _stack_scenario(args)
     runtime = _runtime_files(run_dir)
     if args.goal is not None and not all(math.isfinite(v) for v in args.goal):
         raise ParameterError("bringup", "--goal", f"must be finite, got {args.goal}")
@@ -624,7 +648,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.live_stack:
         run_dir, record, keep = _run_dir(args, recording=not args.no_record)
         nodes = (*STACK_NODES, *(["recorder"] if record is not None else []))
-        scenario = get_scenario("paper-20")
+        scenario = _stack_scenario(args)
         params = resolve_parameters(
             scenario,
             StackParams.for_scenario(scenario, args.mode),

@@ -83,6 +83,7 @@ BAD_FLAGS = {
     "replay missing file": (["replay", "{missing}"], "recording"),
     "replay not an MCAP": (["replay", "{not_mcap}"], "not an MCAP file"),
     "NaN goal": (["robot", "--goal", "nan", "0"], "--goal"),
+    "robot: unknown scenario": (["robot", "--scenario", "paper-7"], "--scenario"),
     "empty scan topic": (["robot", "--scan-topic", ""], "--scan-topic"),
     "invalid odom topic": (["robot", "--odom-topic", "odom topic"], "--odom-topic"),
     "cmd_vel onto the scan": (["robot", "--cmd-vel-topic", "/scan"], "--cmd-vel-topic"),

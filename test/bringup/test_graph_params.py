@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hdagap_bringup import graph
+from hdagap_bringup import cli, graph
 from hdagap_bringup.cli import bench_stack_params, main
-from hdagap_bringup.graph import ParameterError
+from hdagap_bringup.graph import STACK_NODES, ParameterError
 from hdagap_bringup.orchestrator import describe_exit, node_argv, stale_fastdds_shm
 from hdagap_bringup.stack import OdometryBuffer, PlanningCore, SafetyCore, StackParams
 from hdagap_msgs_py.types import Plan, RobotState, empty_tracks
@@ -321,3 +321,17 @@ def test_a_scenario_stack_profile_reaches_the_in_process_stack_and_the_nodes() -
     # The paper profile is the stack's own defaults.
     paper = StackParams.for_scenario(get_scenario("paper-50"))
     assert paper.ssa == StackParams().ssa and paper.planner.gap == StackParams().planner.gap
+
+
+@pytest.mark.parametrize("command", [["robot"], ["replay", "run.mcap", "--live-stack"]])
+def test_robot_and_live_replay_run_the_stack_of_the_scenario_given(command: list[str]) -> None:
+    # A human-scale robot among people needs the human profile, not the paper's 0.02 m/s.
+    parsed = cli.build_parser().parse_args([*command, "--scenario", "eth"])
+    scenario = cli._stack_scenario(parsed)
+    params = cli.resolve_parameters(
+        scenario, StackParams.for_scenario(scenario, parsed.mode), STACK_NODES, sim_time=False
+    )
+    assert params["safety"]["robot.v_max_mps"] == pytest.approx(1.0)
+    assert params["tracking"]["detector.agent_radius_m"] == pytest.approx(0.3)
+    default = cli._stack_scenario(cli.build_parser().parse_args(command))
+    assert default.name == "paper-20" and default.v_max_mps == pytest.approx(0.02)
