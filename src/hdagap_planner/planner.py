@@ -12,6 +12,14 @@ largest; a distance to the target must *reward* being closer, so we use
 ``D`` the distance between the absolute target and the absolute end point (the authors' code mixes
 an absolute goal with a robot-relative end point). ``violation`` is the largest shortfall of the
 optimised trajectory below the safe distances, which is zero unless CFS had to use its slack.
+
+No open gap. The paper returns only trajectories whose gaps are still open at the end of the
+horizon and says nothing of a horizon in which every gap closes. We then keep the closed-gap
+trajectories as candidates and, in the modes with CFS (``straight_line_when_closed``), add the
+straight line to the goal: CFS bends it around the predicted agents and the score weighs it
+with the rest. Without it, in a dense crowd (``paper-100``: a gap stays open through the horizon
+in few plans) the robot followed closing gaps sideways and back, at full speed, for the whole
+episode; the straight line keeps it making progress, and the SSA below keeps it safe.
 """
 
 from __future__ import annotations
@@ -45,6 +53,8 @@ class PlannerParams:
         consider_range_m: tracks farther than this from the plan origin are ignored.
         n_optimised: candidates optimised by CFS (top by end-point distance to the target).
         violation_weight: score penalty per metre of safe-distance violation.
+        straight_line_when_closed: with no gap open at the end of the horizon, the straight
+            line to the goal joins the closed-gap candidates (modes with CFS only).
     """
 
     mode: str = "full"
@@ -56,6 +66,7 @@ class PlannerParams:
     consider_range_m: float = 0.4
     n_optimised: int = 2
     violation_weight: float = 10.0
+    straight_line_when_closed: bool = True
     gap: GapParams = field(default_factory=GapParams)
     dagap: DAGapParams = field(default_factory=DAGapParams)
     cfs: CFSParams = field(default_factory=CFSParams)
@@ -177,10 +188,9 @@ class HDAGapPlanner:
         open_trajs = [t for t in trajectories if t.is_open]
         no_open_gap = not straight and not open_trajs
         pool = open_trajs or trajectories
-        if pool:
-            candidates = [t.as_array(p.horizon_steps) for t in pool]
-        else:
-            candidates = [self.straight_line(origin, goal)]
+        candidates = [t.as_array(p.horizon_steps) for t in pool]
+        if not pool or (no_open_gap and p.straight_line_when_closed and p.uses_cfs):
+            candidates.append(self.straight_line(origin, goal))
         t1 = time.perf_counter()
 
         end_dist = [float(np.hypot(*(c[-1] - goal))) for c in candidates]

@@ -1,0 +1,54 @@
+"""The planner's candidates when every gap closes within the horizon."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hdagap_msgs_py.types import empty_tracks
+from hdagap_planner.planner import HDAGapPlanner, PlannerParams, PlanResult
+
+ORIGIN = np.zeros(2)
+GOAL = np.array([0.0, 1.0])
+
+
+def _ring(n: int, radius_m: float, inward_mps: float) -> np.ndarray:
+    """``n`` agents on a ring around the origin (none straight ahead), walking to its centre."""
+    bearing = 2 * np.pi * (np.arange(n) + 0.5) / n
+    tracks = empty_tracks(n)
+    tracks["id"] = np.arange(1, n + 1)
+    tracks["x"], tracks["y"] = radius_m * np.cos(bearing), radius_m * np.sin(bearing)
+    tracks["vx"], tracks["vy"] = -inward_mps * np.cos(bearing), -inward_mps * np.sin(bearing)
+    tracks["radius"] = 0.05
+    return tracks
+
+
+def _plan(tracks: np.ndarray, **params: object) -> tuple[HDAGapPlanner, PlanResult]:
+    planner = HDAGapPlanner(PlannerParams(**params))  # type: ignore[arg-type]
+    return planner, planner.plan(ORIGIN, 0.0, tracks, 0.0, None, GOAL)
+
+
+def test_a_closing_ring_leaves_no_open_gap_and_adds_the_straight_line() -> None:
+    # Four agents 0.15 m away closing in at 0.02 m/s: the four gaps between their 0.06 m
+    # inflated circles close within the 3 s horizon.
+    tracks = _ring(4, 0.15, 0.02)
+    planner, result = _plan(tracks)
+    _, closed_only = _plan(tracks, straight_line_when_closed=False)
+    assert result.no_open_gap and closed_only.no_open_gap and not result.straight_line
+    # The closed-gap trajectories stay candidates, and the straight line joins them.
+    assert len(closed_only.candidates) == 4
+    assert len(result.candidates) == 5
+    np.testing.assert_allclose(result.candidates[-1], planner.straight_line(ORIGIN, GOAL))
+    # A mode without CFS to bend the line around the agents keeps the closed gaps only.
+    _, dagap = _plan(tracks, mode="dagap")
+    assert dagap.no_open_gap and len(dagap.candidates) == 4
+
+
+@pytest.mark.parametrize("inward_mps", [0.0, -0.01])
+def test_gaps_that_stay_open_get_no_straight_line(inward_mps: float) -> None:
+    # A wider ring standing or walking apart: its gaps stay open, and only they are candidates.
+    tracks = _ring(4, 0.18, inward_mps)
+    _, result = _plan(tracks)
+    _, closed_only = _plan(tracks, straight_line_when_closed=False)
+    assert not result.no_open_gap
+    assert len(result.candidates) == len(closed_only.candidates) == 4
