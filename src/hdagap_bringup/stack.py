@@ -160,7 +160,14 @@ def _human_profile() -> StackParams:
             dagap=replace(paper.planner.dagap, step_m=0.095, repulsion_range_m=0.4),
             cfs=replace(paper.planner.cfs, constraint_range_m=1.0),
         ),
-        ssa=replace(paper.ssa, d_min_m=collision_m + 0.2, k=0.3),
+        # The escape's clearance is a centre distance like the collision rule's. People faster
+        # than the robot reach it long before the SSA's index is active: anticipate 2 s.
+        ssa=replace(
+            paper.ssa,
+            d_min_m=collision_m + 0.2,
+            k=0.3,
+            escape=replace(paper.ssa.escape, clear_m=collision_m + 0.3, anticipation_s=2.0),
+        ),
         goal_tolerance_m=0.2,
     )
 

@@ -9,7 +9,10 @@ filters the goal-stop brake: a stopped robot may have to move out of an agent's 
 When the SSA is infeasible, the step is filtered again with the reference toward the escape
 heading of :mod:`hdagap_safety.escape` (the plan's direction preferred), so that among the
 controls of least violation the robot gets the one that turns and drives out of the trap; it
-keeps that reference until no safety index is active any more.
+keeps that reference until no safety index is active any more. With the escape's anticipation
+(``ssa.escape.anticipation_s > 0``) it also escapes, and keeps escaping, while the plan followed
+from where the robot is would come within ``ssa.escape.clear_m`` of a tracked agent within that
+time.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 
 from hdagap_msgs_py.kinematics import RobotModel, UnicycleModel
 from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
-from hdagap_safety.escape import escape_velocity
+from hdagap_safety.escape import escape_velocity, path_clearance
 from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
 from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams, finite_agents
 
@@ -111,7 +114,9 @@ class SafetyController:
         escape = self.ssa.params.escape
         if not self._escaping:
             u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
-            self._escaping = info.infeasible and escape.enabled
+            self._escaping = escape.enabled and (
+                info.infeasible or self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s)
+            )
         if self._escaping:
             self.counters.incr("escape")
             u_escape = self._escape_reference(state, plan, agents_xy, agents_vel, t_s, dt_s)
@@ -123,7 +128,9 @@ class SafetyController:
                 u = u_escape
             # Keep escaping until no safety index is active, or the plan would turn the robot
             # straight back into the trap it just left.
-            self._escaping = info.n_active > 0
+            self._escaping = info.n_active > 0 or self._plan_unsafe(
+                state, plan, agents_xy, agents_vel, t_s
+            )
         if info.modified:
             self.counters.incr("modified")
         if info.infeasible:
@@ -131,6 +138,31 @@ class SafetyController:
         if info.n_ignored:
             self.counters.incr("ignored_tracks", info.n_ignored)
         return self.model.command_from_control(state, u, dt_s), info
+
+    def _plan_unsafe(
+        self,
+        state: RobotState,
+        plan: Plan | None,
+        agents_xy: np.ndarray,
+        agents_vel: np.ndarray,
+        t_s: float,
+    ) -> bool:
+        """With anticipation: whether following the plan (or, without one, standing still)
+        from where the robot is comes within ``clear_m`` of an agent within
+        ``anticipation_s``."""
+        escape = self.ssa.params.escape
+        if not escape.anticipates:
+            return False
+        times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
+        if plan is None or len(plan.positions_m) == 0:
+            path = np.broadcast_to(state.position, (len(times), 2))
+        else:
+            now = sample_plan(plan, t_s)[0]
+            ahead = np.array([sample_plan(plan, t_s + t)[0] for t in times])
+            path = state.position + ahead - now
+        finite = finite_agents(agents_xy, agents_vel)
+        clearance = path_clearance(path, times, agents_xy[finite], agents_vel[finite])
+        return clearance < escape.clear_m
 
     def _escape_reference(
         self,
@@ -157,5 +189,6 @@ class SafetyController:
             self.ssa.params.escape,
             v_max_mps=limits.v_max_mps,
             turn_rate_radps=turn_rate,
+            accel_mps2=limits.accel_max_mps2,
         )
         return self.reference.track_velocity(state, v_escape, dt_s)

@@ -20,12 +20,13 @@ drives out where the filter allows.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState
-from hdagap_msgs_py.validation import POSITIVE, at_least, require
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, at_least, require
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,10 @@ class EscapeParams:
         n_samples: time samples over the horizon.
         clear_m: a predicted clearance (centre distance) at least this large counts as escaped;
             among such headings the one nearest the preferred direction is taken.
+        anticipation_s: with ``> 0``, also escape while the plan is predicted to come within
+            ``clear_m`` of an agent within this many seconds, and score the candidates with the
+            acceleration limit and a braking candidate (see the module docstring); ``0``
+            escapes on infeasible SSA steps only.
     """
 
     enabled: bool = True
@@ -46,6 +51,7 @@ class EscapeParams:
     n_headings: int = 36
     n_samples: int = 20
     clear_m: float = 0.1
+    anticipation_s: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -55,7 +61,44 @@ class EscapeParams:
             n_headings=at_least(4),
             n_samples=at_least(2),
             clear_m=POSITIVE,
+            anticipation_s=NON_NEGATIVE,
         )
+
+    @property
+    def anticipates(self) -> bool:
+        return self.enabled and self.anticipation_s > 0
+
+
+def path_clearance(
+    path_xy: FloatArray, times_s: FloatArray, agents_xy: FloatArray, agents_vel: FloatArray
+) -> float:
+    """Closest centre distance between a timed robot path and agents at constant velocity, m.
+
+    Args:
+        path_xy: robot positions, shape (T, 2), m.
+        times_s: their times from now, shape (T,), s.
+        agents_xy: agent centres now, shape (m, 2), m.
+        agents_vel: agent velocities, shape (m, 2), m/s.
+
+    Returns:
+        The smallest distance over the samples; ``inf`` with no agents.
+    """
+    if len(agents_xy) == 0:
+        return math.inf
+    agents = np.asarray(agents_xy)[None] + np.asarray(times_s)[:, None, None] * agents_vel
+    return float(np.linalg.norm(np.asarray(path_xy)[:, None, :] - agents, axis=-1).min())
+
+
+def _ramp_distance(
+    t_s: FloatArray, v0_mps: float, v_max_mps: float, accel_mps2: float
+) -> FloatArray:
+    """Distance covered in ``t_s`` starting at ``v0_mps`` and accelerating at ``accel_mps2`` up
+    to ``v_max_mps`` (``accel_mps2 = inf``: at ``v_max_mps`` throughout)."""
+    if math.isinf(accel_mps2):
+        return v_max_mps * t_s
+    ramp_s = max(v_max_mps - v0_mps, 0.0) / accel_mps2
+    t_ramp = np.minimum(t_s, ramp_s)
+    return v0_mps * t_ramp + 0.5 * accel_mps2 * t_ramp**2 + v_max_mps * (t_s - t_ramp)
 
 
 def predicted_clearance(
@@ -68,12 +111,14 @@ def predicted_clearance(
     turn_rate_radps: float,
     horizon_s: float,
     n_samples: int,
+    accel_mps2: float = math.inf,
 ) -> FloatArray:
     """Closest predicted robot-agent centre distance for each heading, m.
 
     The robot turns from its yaw to the heading at ``turn_rate_radps`` (``inf`` for a holonomic
-    robot: no turn needed), keeping its current velocity meanwhile, then drives at ``v_max_mps``
-    along the heading; agents keep their velocities.
+    robot: no turn needed), keeping its current velocity meanwhile, then drives along the
+    heading, from its current speed up to ``v_max_mps`` at ``accel_mps2`` (``inf``: at
+    ``v_max_mps`` at once); agents keep their velocities.
 
     Args:
         state: robot state.
@@ -84,6 +129,7 @@ def predicted_clearance(
         turn_rate_radps: yaw-rate limit, rad/s.
         horizon_s: prediction horizon, s.
         n_samples: time samples in ``[0, horizon_s]``.
+        accel_mps2: acceleration limit, m/s^2.
 
     Returns:
         Shape (h,); ``inf`` with no agents.
@@ -96,15 +142,41 @@ def predicted_clearance(
     turn_s = turn / turn_rate_radps if np.isfinite(turn_rate_radps) else np.zeros_like(turn)
     coast_s = np.minimum(t[None, :], turn_s[:, None])
     drive_s = np.maximum(t[None, :] - turn_s[:, None], 0.0)
+    drive_m = _ramp_distance(drive_s, state.speed_mps, v_max_mps, accel_mps2)
     direction = np.column_stack([np.cos(headings), np.sin(headings)])
     robot = (
         state.position
         + coast_s[..., None] * state.velocity
-        + drive_s[..., None] * v_max_mps * direction[:, None, :]
+        + drive_m[..., None] * direction[:, None, :]
     )  # (h, T, 2)
     agents = np.asarray(agents_xy)[None, :, :] + t[:, None, None] * np.asarray(agents_vel)[None]
     gaps = np.linalg.norm(robot[:, :, None, :] - agents[None, :, :, :], axis=-1)  # (h, T, m)
     return gaps.min(axis=(1, 2))
+
+
+def braking_clearance(
+    state: RobotState,
+    agents_xy: FloatArray,
+    agents_vel: FloatArray,
+    *,
+    accel_mps2: float,
+    horizon_s: float,
+    n_samples: int,
+) -> float:
+    """Closest predicted centre distance if the robot brakes at ``accel_mps2`` along its
+    velocity and then stays at rest, m (``inf`` with no agents)."""
+    t = np.linspace(0.0, horizon_s, n_samples)
+    speed = state.speed_mps
+    t_stop = np.minimum(t, speed / accel_mps2)
+    travelled = speed * t_stop - 0.5 * accel_mps2 * t_stop**2
+    direction = state.velocity / speed if speed > 0 else np.zeros(2)
+    path = state.position + travelled[:, None] * direction
+    return path_clearance(path, t, agents_xy, agents_vel)
+
+
+STOP_OFFSET_RAD = 0.5 * math.pi
+"""With anticipation, braking to rest counts as this far off the preferred direction: waiting
+for the agents to pass beats turning away from the plan by a right angle or more."""
 
 
 def escape_velocity(
@@ -116,8 +188,9 @@ def escape_velocity(
     *,
     v_max_mps: float,
     turn_rate_radps: float,
+    accel_mps2: float = math.inf,
 ) -> tuple[FloatArray, float]:
-    """Full-speed velocity along the best escape heading, and its predicted clearance.
+    """Velocity toward the best escape, and its predicted clearance.
 
     Args:
         state: robot state.
@@ -128,10 +201,13 @@ def escape_velocity(
         params: escape parameters.
         v_max_mps: robot speed limit, m/s.
         turn_rate_radps: yaw-rate limit, rad/s (``inf`` for a holonomic robot).
+        accel_mps2: acceleration limit, m/s^2; used with ``params.anticipates`` only.
 
     Returns:
-        ``(v_des (2,), clearance_m)``.
+        ``(v_des (2,), clearance_m)``: full speed along the best heading, or zero when braking
+        to rest is best (``params.anticipates`` only).
     """
+    anticipates = params.anticipates
     headings = np.linspace(-np.pi, np.pi, params.n_headings, endpoint=False)
     clearance = predicted_clearance(
         state,
@@ -142,13 +218,27 @@ def escape_velocity(
         turn_rate_radps=turn_rate_radps,
         horizon_s=params.horizon_s,
         n_samples=params.n_samples,
+        accel_mps2=accel_mps2 if anticipates else math.inf,
     )
     if preferred_dir is not None and float(np.hypot(*preferred_dir)) > 0:
         preferred = float(np.arctan2(preferred_dir[1], preferred_dir[0]))
     else:
         preferred = state.yaw_rad
     off = np.abs(np.angle(np.exp(1j * (headings - preferred))))
+    velocities = v_max_mps * np.column_stack([np.cos(headings), np.sin(headings)])
+    if anticipates and math.isfinite(accel_mps2):
+        stop = braking_clearance(
+            state,
+            agents_xy,
+            agents_vel,
+            accel_mps2=accel_mps2,
+            horizon_s=params.horizon_s,
+            n_samples=params.n_samples,
+        )
+        # First, so that it wins the tie with a heading exactly a right angle off.
+        clearance = np.insert(clearance, 0, stop)
+        off = np.insert(off, 0, STOP_OFFSET_RAD)
+        velocities = np.vstack([np.zeros(2), velocities])
     # Lexicographic: capped clearance first, then closeness to the preferred direction.
     best = int(np.lexsort((off, -np.minimum(clearance, params.clear_m)))[0])
-    heading = headings[best]
-    return v_max_mps * np.array([np.cos(heading), np.sin(heading)]), float(clearance[best])
+    return velocities[best].copy(), float(clearance[best])

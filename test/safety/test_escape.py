@@ -9,9 +9,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py.types import Plan, RobotState, empty_tracks
 from hdagap_safety.controller import SafetyController
-from hdagap_safety.escape import EscapeParams, escape_velocity, predicted_clearance
+from hdagap_safety.escape import (
+    EscapeParams,
+    braking_clearance,
+    escape_velocity,
+    path_clearance,
+    predicted_clearance,
+)
 from hdagap_safety.ssa import SSAParams
 from hdagap_sim.scenarios import get_scenario
 
@@ -136,3 +143,133 @@ def test_escape_ignores_tracks_that_are_not_finite() -> None:
     # At rest in the pincer it turns (at the yaw-rate limit) toward a way out, finite throughout.
     assert np.isfinite([cmd.linear_x_mps, cmd.angular_z_radps]).all()
     assert abs(cmd.angular_z_radps) == pytest.approx(UNICYCLE.limits.yaw_rate_max_radps)
+
+
+# --- anticipation (the human-scale profile) ------------------------------------------------------
+
+ETH = get_scenario("eth")
+HUMAN_ROBOT = ETH.make_robot_model()
+HUMAN_COLLISION_M = ETH.collision_distance_m
+
+
+def test_path_clearance_is_the_closest_timed_approach() -> None:
+    times = np.array([0.0, 1.0, 2.0])
+    path = np.column_stack([np.zeros(3), times])  # north at 1 m/s
+    # An agent crossing westward meets the path at (0, 2) at t = 2 s, but the robot is there too.
+    assert path_clearance(path, times, np.array([[2.0, 2.0]]), np.array([[-1.0, 0.0]])) == 0.0
+    # The same agent one second late: at t = 2 s it is still 1 m east of the robot.
+    late = path_clearance(path, times, np.array([[3.0, 2.0]]), np.array([[-1.0, 0.0]]))
+    assert late == pytest.approx(1.0)
+    assert path_clearance(path, times, np.zeros((0, 2)), np.zeros((0, 2))) == math.inf
+
+
+def test_acceleration_limit_lets_a_chasing_agent_close_in() -> None:
+    # Robot at rest facing +x, an agent 1 m behind it on the same line walking at 1 m/s. Jumping
+    # to 1 m/s keeps the gap at 1 m; accelerating at 1 m/s^2 it closes to 0.5 m at t = 1 s.
+    state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
+    args = {"v_max_mps": 1.0, "turn_rate_radps": 2.0, "horizon_s": 3.0, "n_samples": 301}
+    agent_xy, agent_vel = np.array([[-1.0, 0.0]]), np.array([[1.0, 0.0]])
+    instant = predicted_clearance(state, np.array([0.0]), agent_xy, agent_vel, **args)
+    ramped = predicted_clearance(
+        state, np.array([0.0]), agent_xy, agent_vel, accel_mps2=1.0, **args
+    )
+    assert instant[0] == pytest.approx(1.0)
+    assert ramped[0] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_braking_clearance_stops_within_the_braking_distance() -> None:
+    # At 1 m/s braking at 1 m/s^2 the robot stops after 0.5 m, 1.2 m short of a still agent.
+    state = RobotState(0.0, 0.0, 0.0, 1.0, 0.0)
+    clearance = braking_clearance(
+        state,
+        np.array([[1.7, 0.0]]),
+        np.zeros((1, 2)),
+        accel_mps2=1.0,
+        horizon_s=3.0,
+        n_samples=301,
+    )
+    assert clearance == pytest.approx(1.2, abs=1e-9)
+
+
+def test_braking_is_the_escape_when_people_cross_just_ahead() -> None:
+    # Robot at 1 m/s north; a column of people 0.5 m apart crossing westward 1.3 m ahead at
+    # 1.5 m/s, from the robot's line to 5 m east of it. Turning takes 0.8 s at the robot's speed
+    # toward them; braking stops it 0.5 m on, 0.8 m short of their line, and lets them pass.
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 1.0)
+    xs = np.arange(-4.0, 1.01, 0.5)
+    agents_xy = np.column_stack([xs + 4.0, np.full(len(xs), 1.3)])
+    agents_vel = np.tile([-1.5, 0.0], (len(xs), 1))
+    params = replace(EscapeParams(), clear_m=0.7, anticipation_s=2.0, horizon_s=3.0)
+    limits = HUMAN_ROBOT.limits
+    v, clearance = escape_velocity(
+        state,
+        agents_xy,
+        agents_vel,
+        np.array([0.0, 1.0]),
+        params,
+        v_max_mps=limits.v_max_mps,
+        turn_rate_radps=limits.yaw_rate_max_radps,
+        accel_mps2=limits.accel_max_mps2,
+    )
+    assert v == pytest.approx([0.0, 0.0])
+    assert clearance >= 0.7
+    # Without anticipation there is no braking candidate: it keeps driving somewhere.
+    v_old, _ = escape_velocity(
+        state,
+        agents_xy,
+        agents_vel,
+        np.array([0.0, 1.0]),
+        replace(params, anticipation_s=0.0),
+        v_max_mps=limits.v_max_mps,
+        turn_rate_radps=limits.yaw_rate_max_radps,
+        accel_mps2=limits.accel_max_mps2,
+    )
+    assert float(np.hypot(*v_old)) == pytest.approx(limits.v_max_mps)
+
+
+def _human_scene_min_distance(
+    agent_xy: list[float], agent_vel: list[float], anticipation_s: float
+) -> tuple[float, int]:
+    """The eth robot at 1 m/s north following a straight plan north, one person walking at
+    constant velocity (tracks exact), the human profile's SSA with ``anticipation_s``. Returns
+    the smallest true centre distance over 6 s and the number of escape steps."""
+    profile = StackParams.for_scenario(ETH)
+    ssa = replace(profile.ssa, escape=replace(profile.ssa.escape, anticipation_s=anticipation_s))
+    controller = SafetyController(HUMAN_ROBOT, profile.reference, ssa, goal_xy=(0.0, 20.0))
+    plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.095 * np.arange(101)]))
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 1.0)
+    agent, vel = np.array(agent_xy), np.array(agent_vel)
+    closest = math.inf
+    for step in range(60):
+        tracks = empty_tracks(1)
+        tracks["x"], tracks["y"], tracks["vx"], tracks["vy"] = agent[0], agent[1], *vel
+        cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
+        state = HUMAN_ROBOT.step(state, cmd, DT_S)
+        agent = agent + DT_S * vel
+        closest = min(closest, float(np.linalg.norm(agent - state.position)))
+    return closest, controller.counters.values["escape"]
+
+
+@pytest.mark.parametrize(
+    ("agent_xy", "agent_vel"),
+    [([3.0, 2.0], [-1.5, 0.0]), ([0.0, -2.0], [0.0, 1.8])],
+    ids=["crossing", "overtaking"],
+)
+def test_anticipation_avoids_a_person_the_one_step_ssa_meets(
+    agent_xy: list[float], agent_vel: list[float]
+) -> None:
+    # Crossing: a person 3 m to the right walking west at 1.5 m/s meets the robot's line where
+    # the robot will be in 2 s. Overtaking: a person 2 m behind on the robot's line at 1.8 m/s.
+    # The SSA's index becomes active about 0.9 m away, too late for a robot that needs 1 s to
+    # stop or 0.8 s for a quarter turn; predicting the plan's next 2 s is early enough.
+    reactive, _ = _human_scene_min_distance(agent_xy, agent_vel, anticipation_s=0.0)
+    anticipating, escape_steps = _human_scene_min_distance(agent_xy, agent_vel, 2.0)
+    assert reactive < HUMAN_COLLISION_M
+    assert anticipating > HUMAN_COLLISION_M
+    assert escape_steps > 0
+
+
+def test_anticipation_leaves_a_clear_plan_alone() -> None:
+    # A person walking parallel 3 m to the side never comes near the plan: no escape.
+    closest, escape_steps = _human_scene_min_distance([3.0, 0.0], [0.0, 1.5], 2.0)
+    assert escape_steps == 0 and closest > 2.9

@@ -23,6 +23,7 @@ safety:
         n_headings: 36
         n_samples: 20
         clear_m: 0.1
+        anticipation_s: 0.0
     staleness:
       plan_timeout_s: 1.0
       odom_timeout_s: 0.5
