@@ -305,7 +305,7 @@ SAFETY_RUNTIME: FlatParams = {
 timeouts (:class:`~hdagap_safety.staleness.StalenessParams`, node clock) decide when the plan,
 the odometry or the tracks are too old to steer by."""
 
-_ROBOT_FIELDS = ("robot_model", "v_max_mps", "accel_max_mps2", "yaw_rate_max_radps")
+_ROBOT_FIELDS = ("robot_model", "v_max_mps", "accel_max_mps2", "yaw_rate_max_radps", "v_min_mps")
 
 
 def node_parameters(scenario: Scenario, stack: StackParams, node: str) -> FlatParams:
@@ -388,6 +388,7 @@ def safety_params(
             number(flat, "robot.v_max_mps", "safety"),
             number(flat, "robot.accel_max_mps2", "safety"),
             number(flat, "robot.yaw_rate_max_radps", "safety"),
+            number(flat, "robot.v_min_mps", "safety"),
         )
     except InvalidParametersError as err:
         raise invalid_parameter("safety", err, "robot.") from None

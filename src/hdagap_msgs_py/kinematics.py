@@ -5,7 +5,8 @@ Both models are second order in the sense the paper's SSA needs: the control is 
 index ``phi = d_min^2 - d^2 - k * d_dot`` has relative degree one.
 
 * :class:`UnicycleModel` (the paper's robot): state (x, y, yaw, v), control ``u = (a, omega)``,
-  ``v`` in ``[0, v_max]``. Acceleration of the point: ``a * h + v * omega * h_perp``.
+  ``v`` in ``[v_min, v_max]`` with ``v_min = 0`` (forward only, the paper's) unless the robot can
+  reverse. Acceleration of the point: ``a * h + v * omega * h_perp``.
 * :class:`HolonomicModel` (the authors' code): a point mass with ``u = (a_x, a_y)`` in ``odom``,
   each velocity component in ``[-v_max, v_max]``.
 
@@ -21,7 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState, VelocityCommand
-from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, require
+from hdagap_msgs_py.validation import NON_NEGATIVE, NON_POSITIVE, POSITIVE, require
 
 
 @dataclass(frozen=True)
@@ -32,11 +33,14 @@ class RobotLimits:
         v_max_mps: unicycle: maximum forward speed; holonomic: maximum per-axis speed.
         accel_max_mps2: unicycle: maximum |dv/dt|; holonomic: maximum per-axis acceleration.
         yaw_rate_max_radps: unicycle only: maximum |omega|.
+        v_min_mps: unicycle only: minimum forward speed, ``<= 0``; below zero the robot can
+            drive backwards at up to ``-v_min_mps`` (0: forward only, the paper's robot).
     """
 
     v_max_mps: float
     accel_max_mps2: float
     yaw_rate_max_radps: float = 0.0
+    v_min_mps: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -45,7 +49,13 @@ class RobotLimits:
             v_max_mps=POSITIVE,
             accel_max_mps2=POSITIVE,
             yaw_rate_max_radps=NON_NEGATIVE,
+            v_min_mps=NON_POSITIVE,
         )
+
+    @property
+    def reverses(self) -> bool:
+        """Whether the unicycle can drive backwards."""
+        return self.v_min_mps < 0
 
 
 class RobotModel(Protocol):
@@ -74,17 +84,27 @@ def _heading(yaw: float) -> tuple[FloatArray, FloatArray]:
 
 @dataclass(frozen=True)
 class UnicycleModel:
-    """Second-order unicycle: forward-only speed, bounded acceleration and yaw rate."""
+    """Second-order unicycle: speed in ``[v_min, v_max]``, bounded acceleration and yaw rate."""
 
     limits: RobotLimits
     name: str = "unicycle"
+
+    def forward_speed_mps(self, state: RobotState) -> float:
+        """Signed speed along the heading (negative when reversing).
+
+        A forward-only robot's is its speed, ``|velocity|`` (as the paper's robot has always
+        been evaluated); one that can reverse projects its velocity on the heading.
+        """
+        if not self.limits.reverses:
+            return state.speed_mps
+        return float(np.dot(state.velocity, _heading(state.yaw_rad)[0]))
 
     def step(self, state: RobotState, cmd: VelocityCommand, dt_s: float) -> RobotState:
         """Integrate one step (semi-implicit Euler: speed and yaw first, then position)."""
         lim = self.limits
         v = float(np.dot(state.velocity, _heading(state.yaw_rad)[0]))
         dv = np.clip(cmd.linear_x_mps - v, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
-        v_new = float(np.clip(v + dv, 0.0, lim.v_max_mps))
+        v_new = float(np.clip(v + dv, lim.v_min_mps, lim.v_max_mps))
         omega = float(np.clip(cmd.angular_z_radps, -lim.yaw_rate_max_radps, lim.yaw_rate_max_radps))
         yaw = float(
             np.arctan2(np.sin(state.yaw_rad + omega * dt_s), np.cos(state.yaw_rad + omega * dt_s))
@@ -102,13 +122,13 @@ class UnicycleModel:
 
     def control_matrix(self, state: RobotState) -> FloatArray:
         h, h_perp = _heading(state.yaw_rad)
-        v = state.speed_mps
+        v = self.forward_speed_mps(state)
         return np.column_stack([h, v * h_perp])
 
     def control_bounds(self, state: RobotState, dt_s: float) -> tuple[FloatArray, FloatArray]:
         lim = self.limits
-        v = state.speed_mps
-        a_lo = max(-lim.accel_max_mps2, -v / dt_s)
+        v = self.forward_speed_mps(state)
+        a_lo = max(-lim.accel_max_mps2, (lim.v_min_mps - v) / dt_s)
         a_hi = min(lim.accel_max_mps2, (lim.v_max_mps - v) / dt_s)
         a_hi = max(a_hi, a_lo)
         w = lim.yaw_rate_max_radps
@@ -117,7 +137,7 @@ class UnicycleModel:
     def command_from_control(
         self, state: RobotState, u: FloatArray, dt_s: float
     ) -> VelocityCommand:
-        return VelocityCommand(state.speed_mps + float(u[0]) * dt_s, 0.0, float(u[1]))
+        return VelocityCommand(self.forward_speed_mps(state) + float(u[0]) * dt_s, 0.0, float(u[1]))
 
 
 @dataclass(frozen=True)

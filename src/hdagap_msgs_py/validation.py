@@ -32,6 +32,7 @@ class Bound:
 
 POSITIVE = Bound("> 0", lambda v: v > 0)
 NON_NEGATIVE = Bound(">= 0", lambda v: v >= 0)
+NON_POSITIVE = Bound("<= 0", lambda v: v <= 0)
 OPEN_UNIT_INTERVAL = Bound("in (0, 1)", lambda v: 0 < v < 1)
 INCREASING_PAIR = Bound("a pair (low, high) with low < high", lambda v: len(v) == 2 and v[0] < v[1])
 

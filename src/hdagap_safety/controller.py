@@ -181,7 +181,7 @@ class SafetyController:
         turn_rate = limits.yaw_rate_max_radps if isinstance(self.model, UnicycleModel) else math.inf
         # As in the SSA, a track that is not finite says nothing about where to go.
         finite = finite_agents(agents_xy, agents_vel)
-        v_escape, _ = escape_velocity(
+        escape = escape_velocity(
             state,
             agents_xy[finite],
             agents_vel[finite],
@@ -190,5 +190,10 @@ class SafetyController:
             v_max_mps=limits.v_max_mps,
             turn_rate_radps=turn_rate,
             accel_mps2=limits.accel_max_mps2,
+            v_min_mps=limits.v_min_mps if isinstance(self.model, UnicycleModel) else 0.0,
         )
-        return self.reference.track_velocity(state, v_escape, dt_s)
+        if escape.reverse:
+            # Back away along the heading: the tracking reference never drives backwards.
+            lo, hi = self.model.control_bounds(state, dt_s)
+            return np.clip(np.array([-limits.accel_max_mps2, 0.0]), lo, hi)
+        return self.reference.track_velocity(state, escape.velocity, dt_s)

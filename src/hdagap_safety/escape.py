@@ -13,15 +13,29 @@ turned to that heading at its yaw-rate limit and then drove at full speed, and r
 speed velocity along the best one. Headings whose clearance reaches ``clear_m`` count as equally
 good, and among those the one nearest the preferred direction (the plan's) wins, so the robot
 leaves the trap toward where it was going. The safety controller uses it as the SSA's reference
-on infeasible steps only: the SSA still filters it, and among the controls of least violation it
+on infeasible steps: the SSA still filters it, and among the controls of least violation it
 returns the one nearest this reference (see :mod:`hdagap_safety.qp2d`), so the robot turns and
 drives out where the filter allows.
+
+**Anticipation** (``anticipation_s > 0``; off in the paper's profile). The SSA's index looks one
+derivative ahead, which is enough when agents are as slow as the robot. A robot that needs a
+second to reach full speed or to stop, among people faster than it, is trapped long before the
+index becomes active. With anticipation the controller also escapes whenever the plan itself,
+followed from where the robot is, is predicted to come within ``clear_m`` of a tracked agent
+within ``anticipation_s`` (:func:`path_clearance`; after its last waypoint the plan holds
+still, as the robot would). The escape candidates then follow the robot's dynamics more
+closely: after the turn the speed ramps up at the acceleration limit instead of jumping to full
+speed, and braking to rest where it is (waiting for the agents to pass) is a candidate too,
+preferred over any heading 90 degrees or more off the plan's direction; so is backing away along
+the heading (braking, then reversing at the robot's reverse speed limit) for a robot that can
+reverse (``v_min_mps < 0``), ranked just after braking.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -179,6 +193,41 @@ STOP_OFFSET_RAD = 0.5 * math.pi
 for the agents to pass beats turning away from the plan by a right angle or more."""
 
 
+def reversing_clearance(
+    state: RobotState,
+    agents_xy: FloatArray,
+    agents_vel: FloatArray,
+    *,
+    v_min_mps: float,
+    accel_mps2: float,
+    horizon_s: float,
+    n_samples: int,
+) -> float:
+    """Closest predicted centre distance if the robot, without turning, brakes at
+    ``accel_mps2`` and then drives backwards at ``-v_min_mps``, m (``inf`` with no agents)."""
+    t = np.linspace(0.0, horizon_s, n_samples)
+    heading = np.array([np.cos(state.yaw_rad), np.sin(state.yaw_rad)])
+    v0 = float(np.dot(state.velocity, heading))
+    t_ramp = np.minimum(t, max(v0 - v_min_mps, 0.0) / accel_mps2)
+    travelled = v0 * t_ramp - 0.5 * accel_mps2 * t_ramp**2 + v_min_mps * (t - t_ramp)
+    path = state.position + travelled[:, None] * heading
+    return path_clearance(path, t, agents_xy, agents_vel)
+
+
+class Escape(NamedTuple):
+    """The chosen escape.
+
+    Attributes:
+        velocity: velocity to steer toward, m/s (zero: brake to rest).
+        clearance_m: its predicted clearance, m.
+        reverse: back away along the heading instead (``velocity`` then points backwards).
+    """
+
+    velocity: FloatArray
+    clearance_m: float
+    reverse: bool = False
+
+
 def escape_velocity(
     state: RobotState,
     agents_xy: FloatArray,
@@ -189,7 +238,8 @@ def escape_velocity(
     v_max_mps: float,
     turn_rate_radps: float,
     accel_mps2: float = math.inf,
-) -> tuple[FloatArray, float]:
+    v_min_mps: float = 0.0,
+) -> Escape:
     """Velocity toward the best escape, and its predicted clearance.
 
     Args:
@@ -202,12 +252,15 @@ def escape_velocity(
         v_max_mps: robot speed limit, m/s.
         turn_rate_radps: yaw-rate limit, rad/s (``inf`` for a holonomic robot).
         accel_mps2: acceleration limit, m/s^2; used with ``params.anticipates`` only.
+        v_min_mps: minimum forward speed, m/s; below zero (and with ``params.anticipates``)
+            backing away is a candidate.
 
     Returns:
-        ``(v_des (2,), clearance_m)``: full speed along the best heading, or zero when braking
-        to rest is best (``params.anticipates`` only).
+        Full speed along the best heading; with ``params.anticipates`` also zero when braking
+        to rest is best, or backing away at ``-v_min_mps`` (``reverse``).
     """
     anticipates = params.anticipates
+    reverse_index = -1
     headings = np.linspace(-np.pi, np.pi, params.n_headings, endpoint=False)
     clearance = predicted_clearance(
         state,
@@ -239,6 +292,21 @@ def escape_velocity(
         clearance = np.insert(clearance, 0, stop)
         off = np.insert(off, 0, STOP_OFFSET_RAD)
         velocities = np.vstack([np.zeros(2), velocities])
+        if v_min_mps < 0:
+            back = reversing_clearance(
+                state,
+                agents_xy,
+                agents_vel,
+                v_min_mps=v_min_mps,
+                accel_mps2=accel_mps2,
+                horizon_s=params.horizon_s,
+                n_samples=params.n_samples,
+            )
+            heading = np.array([np.cos(state.yaw_rad), np.sin(state.yaw_rad)])
+            clearance = np.insert(clearance, 1, back)
+            off = np.insert(off, 1, STOP_OFFSET_RAD)
+            velocities = np.insert(velocities, 1, v_min_mps * heading, axis=0)
+            reverse_index = 1
     # Lexicographic: capped clearance first, then closeness to the preferred direction.
     best = int(np.lexsort((off, -np.minimum(clearance, params.clear_m)))[0])
-    return velocities[best].copy(), float(clearance[best])
+    return Escape(velocities[best].copy(), float(clearance[best]), best == reverse_index)

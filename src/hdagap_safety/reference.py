@@ -15,7 +15,8 @@ a control:
 * holonomic: ``u = (v_des - v) / dt``;
 * unicycle: heading error ``alpha`` to ``v_des``, ``omega = alpha / tau_heading`` and forward
   speed ``|v_des| max(cos alpha, 0)``, so the robot turns (almost) in place when the plan lies
-  to its side or behind it, and never asks for reverse.
+  to its side or behind it, and never asks for reverse (a robot that can reverse uses it only
+  to escape, :mod:`hdagap_safety.escape`).
 
 The result is clipped to the model's admissible control box.
 """
@@ -149,5 +150,5 @@ class ReferenceController:
                 heading_error = math.atan2(math.sin(heading_error), math.cos(heading_error))
                 omega = heading_error / self.params.heading_time_constant_s
                 forward = speed_des * max(math.cos(heading_error), 0.0)
-            u = np.array([(forward - state.speed_mps) / dt_s, omega])
+            u = np.array([(forward - self.model.forward_speed_mps(state)) / dt_s, omega])
         return np.clip(u, lo, hi)

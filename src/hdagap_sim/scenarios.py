@@ -29,6 +29,7 @@ from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
 from hdagap_msgs_py.validation import (
     INCREASING_PAIR,
     NON_NEGATIVE,
+    NON_POSITIVE,
     POSITIVE,
     Bound,
     at_least,
@@ -106,6 +107,8 @@ class Scenario(GoalBox):
     v_max_mps: float = 0.02
     accel_max_mps2: float = 0.1
     yaw_rate_max_radps: float = 2.0
+    # Unicycle reversing: 0 is forward only (the paper's robot)
+    v_min_mps: float = 0.0
     # Stack parameters of this robot (hdagap_bringup.stack.STACK_PROFILES)
     stack_profile: str = "paper"
 
@@ -133,6 +136,7 @@ class Scenario(GoalBox):
             v_max_mps=POSITIVE,
             accel_max_mps2=POSITIVE,
             yaw_rate_max_radps=NON_NEGATIVE,
+            v_min_mps=NON_POSITIVE,
             field_x_m=INCREASING_PAIR,
             field_y_m=INCREASING_PAIR,
             goal_box_x_m=INCREASING_PAIR,
@@ -142,7 +146,9 @@ class Scenario(GoalBox):
 
     @property
     def robot_limits(self) -> RobotLimits:
-        return RobotLimits(self.v_max_mps, self.accel_max_mps2, self.yaw_rate_max_radps)
+        return RobotLimits(
+            self.v_max_mps, self.accel_max_mps2, self.yaw_rate_max_radps, self.v_min_mps
+        )
 
     def make_robot_model(self) -> RobotModel:
         return make_robot_model(self.robot_model, self.robot_limits)
@@ -163,7 +169,8 @@ def _recorded(name: str, start: tuple[float, float], goal: tuple[float, float]) 
     """A human-scale robot crossing a recorded crowd from ``start`` to ``goal`` (or back).
 
     People are 0.3 m discs; the robot is a 0.2 m disc, so a collision is a centre distance
-    below 0.5 m. The robot: unicycle, 1.0 m/s, 1.0 m/s^2, 2 rad/s; lidar of 360 beams, 8 m
+    below 0.5 m. The robot: unicycle, 1.0 m/s forward and 0.5 m/s backward (as many
+    differential-drive robots of this size can), 1.0 m/s^2, 2 rad/s; lidar of 360 beams, 8 m
     range, N(0, 0.02^2) range noise. The goal is a 1 m square around the goal point; the
     timeout of 60 s is six times the crossing at full speed.
     """
@@ -187,6 +194,7 @@ def _recorded(name: str, start: tuple[float, float], goal: tuple[float, float]) 
         sensor_range_m=8.0,
         range_noise_sigma_m=0.02,
         v_max_mps=1.0,
+        v_min_mps=-0.5,
         accel_max_mps2=1.0,
         yaw_rate_max_radps=2.0,
         stack_profile="human",

@@ -72,3 +72,38 @@ def test_unknown_model_and_bad_limits_are_rejected():
         make_robot_model("tank", RobotLimits(1.0, 1.0))
     with pytest.raises(ValueError):
         RobotLimits(-1.0, 1.0)
+    with pytest.raises(ValueError, match="v_min_mps"):
+        RobotLimits(1.0, 1.0, 2.0, v_min_mps=0.5)
+
+
+REVERSING = UnicycleModel(RobotLimits(1.0, 1.0, 2.0, v_min_mps=-0.5))
+
+
+def test_a_reversing_unicycle_backs_up_to_its_reverse_limit():
+    s = RobotState(0.0, 0.0, 0.0, 0.2, 0.0)
+    for _ in range(12):
+        s = REVERSING.step(s, VelocityCommand(-5.0, 0.0, 0.0), DT)
+    # From +0.2 m/s at 1 m/s^2: at -0.5 m/s after 0.7 s, then held there.
+    assert REVERSING.forward_speed_mps(s) == pytest.approx(-0.5)
+    assert s.vx_mps == pytest.approx(-0.5) and s.speed_mps == pytest.approx(0.5)
+    assert s.x_m < 0.0
+    lo, _ = REVERSING.control_bounds(s, DT)
+    assert lo[0] == pytest.approx(0.0)  # no faster backwards
+    # The forward-only model brakes to rest from the same command.
+    f = UNI.step(RobotState(0.0, 0.0, 0.0, 0.01, 0.0), VelocityCommand(-5.0, 0.0, 0.0), DT)
+    assert UNI.forward_speed_mps(f) == 0.0
+
+
+def test_control_predicts_the_velocity_change_when_reversing():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        yaw = rng.uniform(-math.pi, math.pi)
+        speed = rng.uniform(-0.5, 1.0)
+        s = RobotState(0.0, 0.0, yaw, speed * math.cos(yaw), speed * math.sin(yaw))
+        dt = 0.01
+        lo, hi = REVERSING.control_bounds(s, dt)
+        u = rng.uniform(lo, hi)
+        s1 = REVERSING.step(s, REVERSING.command_from_control(s, u, dt), dt)
+        predicted = s.velocity + REVERSING.control_matrix(s) @ u * dt
+        # Second-order terms: a*dt*omega*dt + v*(omega*dt)^2/2 <= 0.01*0.02 + 1*0.02^2/2.
+        assert np.allclose(s1.velocity, predicted, atol=5e-4)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hdagap_bringup.stack import StackParams
+from hdagap_msgs_py.kinematics import UnicycleModel
 from hdagap_msgs_py.types import Plan, RobotState, empty_tracks
 from hdagap_safety.controller import SafetyController
 from hdagap_safety.escape import (
@@ -18,6 +19,7 @@ from hdagap_safety.escape import (
     escape_velocity,
     path_clearance,
     predicted_clearance,
+    reversing_clearance,
 )
 from hdagap_safety.ssa import SSAParams
 from hdagap_sim.scenarios import get_scenario
@@ -61,7 +63,7 @@ def test_turning_takes_time_at_the_yaw_rate_limit() -> None:
 
 def test_no_agents_means_unbounded_clearance_and_the_preferred_direction() -> None:
     state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
-    v, clearance = escape_velocity(
+    v, clearance, _ = escape_velocity(
         state,
         np.zeros((0, 2)),
         np.zeros((0, 2)),
@@ -78,7 +80,7 @@ def test_overtaking_agent_is_escaped_sideways() -> None:
     # Robot at full speed along +x; an agent 0.08 m behind it on the same line at 0.03 m/s.
     state = RobotState(0.0, 0.0, 0.0, 0.02, 0.0)
     agent_xy, agent_vel = np.array([[-0.08, 0.0]]), np.array([[0.03, 0.0]])
-    v, clearance = escape_velocity(
+    v, clearance, _ = escape_velocity(
         state,
         agent_xy,
         agent_vel,
@@ -201,7 +203,7 @@ def test_braking_is_the_escape_when_people_cross_just_ahead() -> None:
     agents_vel = np.tile([-1.5, 0.0], (len(xs), 1))
     params = replace(EscapeParams(), clear_m=0.7, anticipation_s=2.0, horizon_s=3.0)
     limits = HUMAN_ROBOT.limits
-    v, clearance = escape_velocity(
+    v, clearance, _ = escape_velocity(
         state,
         agents_xy,
         agents_vel,
@@ -214,7 +216,7 @@ def test_braking_is_the_escape_when_people_cross_just_ahead() -> None:
     assert v == pytest.approx([0.0, 0.0])
     assert clearance >= 0.7
     # Without anticipation there is no braking candidate: it keeps driving somewhere.
-    v_old, _ = escape_velocity(
+    v_old, _, _ = escape_velocity(
         state,
         agents_xy,
         agents_vel,
@@ -228,23 +230,29 @@ def test_braking_is_the_escape_when_people_cross_just_ahead() -> None:
 
 
 def _human_scene_min_distance(
-    agent_xy: list[float], agent_vel: list[float], anticipation_s: float
+    agent_xy: list[float],
+    agent_vel: list[float],
+    anticipation_s: float,
+    *,
+    speed_mps: float = 1.0,
+    model: UnicycleModel = HUMAN_ROBOT,
 ) -> tuple[float, int]:
-    """The eth robot at 1 m/s north following a straight plan north, one person walking at
-    constant velocity (tracks exact), the human profile's SSA with ``anticipation_s``. Returns
-    the smallest true centre distance over 6 s and the number of escape steps."""
+    """The eth robot at ``speed_mps`` north following a straight plan north, one person
+    walking at constant velocity (tracks exact), the human profile's SSA with
+    ``anticipation_s``. Returns the smallest true centre distance over 6 s and the number of
+    escape steps."""
     profile = StackParams.for_scenario(ETH)
     ssa = replace(profile.ssa, escape=replace(profile.ssa.escape, anticipation_s=anticipation_s))
-    controller = SafetyController(HUMAN_ROBOT, profile.reference, ssa, goal_xy=(0.0, 20.0))
+    controller = SafetyController(model, profile.reference, ssa, goal_xy=(0.0, 20.0))
     plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.095 * np.arange(101)]))
-    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 1.0)
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, speed_mps)
     agent, vel = np.array(agent_xy), np.array(agent_vel)
     closest = math.inf
     for step in range(60):
         tracks = empty_tracks(1)
         tracks["x"], tracks["y"], tracks["vx"], tracks["vy"] = agent[0], agent[1], *vel
         cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
-        state = HUMAN_ROBOT.step(state, cmd, DT_S)
+        state = model.step(state, cmd, DT_S)
         agent = agent + DT_S * vel
         closest = min(closest, float(np.linalg.norm(agent - state.position)))
     return closest, controller.counters.values["escape"]
@@ -273,3 +281,58 @@ def test_anticipation_leaves_a_clear_plan_alone() -> None:
     # A person walking parallel 3 m to the side never comes near the plan: no escape.
     closest, escape_steps = _human_scene_min_distance([3.0, 0.0], [0.0, 1.5], 2.0)
     assert escape_steps == 0 and closest > 2.9
+
+
+def test_reversing_clearance_backs_away_after_braking() -> None:
+    # From 0.2 m/s forward at 1 m/s^2: stopped after 0.02 m (0.2 s), at -0.5 m/s 0.125 m
+    # further back (0.7 s), then 0.5 m/s backwards: 1.255 m behind the start at 3 s.
+    state = RobotState(0.0, 0.0, 0.0, 0.2, 0.0)
+    args = {"v_min_mps": -0.5, "accel_mps2": 1.0, "horizon_s": 3.0, "n_samples": 301}
+    ahead = reversing_clearance(state, np.array([[1.0, 0.0]]), np.zeros((1, 2)), **args)
+    assert ahead == pytest.approx(1.0 - 0.02, abs=1e-9)
+    behind = reversing_clearance(state, np.array([[-3.0, 0.0]]), np.zeros((1, 2)), **args)
+    assert behind == pytest.approx(3.0 - 1.255, abs=1e-9)
+
+
+def _two_crossing_people_min_distance(model: UnicycleModel) -> tuple[float, bool]:
+    """The robot at rest facing north with a plan north; two people walking west at 1.5 m/s,
+    one 0.3 m ahead of it (passing its position in 2 s), one 1.3 m ahead (passing its line in
+    1.3 s): standing, driving on and turning away all stay within reach of one of them.
+    Returns the smallest true centre distance over 6 s and whether the first escape backs
+    away."""
+    profile = StackParams.for_scenario(ETH)
+    controller = SafetyController(model, profile.reference, profile.ssa, goal_xy=(0.0, 20.0))
+    plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.095 * np.arange(101)]))
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
+    agents = np.array([[3.0, 0.3], [2.0, 1.3]])
+    vel = np.array([[-1.5, 0.0], [-1.5, 0.0]])
+    first = escape_velocity(
+        state,
+        agents,
+        vel,
+        np.array([0.0, 1.0]),
+        profile.ssa.escape,
+        v_max_mps=model.limits.v_max_mps,
+        turn_rate_radps=model.limits.yaw_rate_max_radps,
+        accel_mps2=model.limits.accel_max_mps2,
+        v_min_mps=model.limits.v_min_mps,
+    )
+    closest = math.inf
+    for step in range(60):
+        tracks = empty_tracks(2)
+        tracks["x"], tracks["y"] = agents[:, 0], agents[:, 1]
+        tracks["vx"], tracks["vy"] = vel[:, 0], vel[:, 1]
+        cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
+        state = model.step(state, cmd, DT_S)
+        agents = agents + DT_S * vel
+        closest = min(closest, float(np.min(np.linalg.norm(agents - state.position, axis=1))))
+    return closest, first.reverse
+
+
+def test_a_robot_that_can_reverse_backs_away_from_people_crossing_just_ahead() -> None:
+    clear_m = StackParams.for_scenario(ETH).ssa.escape.clear_m
+    forward_only = UnicycleModel(replace(HUMAN_ROBOT.limits, v_min_mps=0.0))
+    squeezed, reversed_first = _two_crossing_people_min_distance(forward_only)
+    assert not reversed_first and squeezed < clear_m - 0.1
+    backed, reversed_first = _two_crossing_people_min_distance(HUMAN_ROBOT)
+    assert reversed_first and backed > squeezed + 0.1

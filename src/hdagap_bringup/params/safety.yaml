@@ -9,6 +9,7 @@ safety:
       v_max_mps: 0.02
       accel_max_mps2: 0.1
       yaw_rate_max_radps: 2.0
+      v_min_mps: 0.0
     reference:
       position_time_constant_s: 0.3
       heading_time_constant_s: 0.2

@@ -34,6 +34,7 @@ sim:
       v_max_mps: 0.02
       accel_max_mps2: 0.1
       yaw_rate_max_radps: 2.0
+      v_min_mps: 0.0
       stack_profile: paper
     seed: 0
     lockstep: false
