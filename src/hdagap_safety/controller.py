@@ -24,7 +24,12 @@ import numpy as np
 from hdagap_msgs_py.kinematics import RobotModel, UnicycleModel
 from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
 from hdagap_safety.escape import escape_velocity, path_clearance
-from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
+from hdagap_safety.reference import (
+    ReferenceController,
+    ReferenceParams,
+    plan_positions,
+    sample_plan,
+)
 from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams, finite_agents
 
 COUNTER_NAMES = ("steps", "modified", "infeasible", "escape", "no_plan", "goal_stop")
@@ -157,9 +162,8 @@ class SafetyController:
         if plan is None or len(plan.positions_m) == 0:
             path = np.broadcast_to(state.position, (len(times), 2))
         else:
-            now = sample_plan(plan, t_s)[0]
-            ahead = np.array([sample_plan(plan, t_s + t)[0] for t in times])
-            path = state.position + ahead - now
+            ahead = plan_positions(plan, t_s + times)
+            path = state.position + ahead - ahead[0]
         finite = finite_agents(agents_xy, agents_vel)
         clearance = path_clearance(path, times, agents_xy[finite], agents_vel[finite])
         return clearance < escape.clear_m

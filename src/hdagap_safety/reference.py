@@ -90,6 +90,15 @@ def sample_plan(plan: Plan, t_s: float) -> tuple[FloatArray, FloatArray]:
     return positions[i] + frac * (positions[i + 1] - positions[i]), velocity
 
 
+def plan_positions(plan: Plan, times_s: FloatArray) -> FloatArray:
+    """Positions the plan prescribes at many times at once, shape (T, 2), m: linear between
+    waypoints, the first one held before the plan's start and the last one after its end (as
+    :func:`sample_plan`)."""
+    steps = (np.asarray(times_s, dtype=float) - plan.stamp_s) / plan.dt_s
+    index = np.arange(len(plan.positions_m))
+    return np.column_stack([np.interp(steps, index, plan.positions_m[:, k]) for k in range(2)])
+
+
 class ReferenceController:
     """Computes the tracking control ``u_r`` that the SSA then filters."""
 

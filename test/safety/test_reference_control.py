@@ -9,7 +9,12 @@ import pytest
 
 from hdagap_msgs_py.kinematics import RobotModel
 from hdagap_msgs_py.types import Plan, RobotState
-from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
+from hdagap_safety.reference import (
+    ReferenceController,
+    ReferenceParams,
+    plan_positions,
+    sample_plan,
+)
 from hdagap_sim.scenarios import get_scenario
 
 DT_S = 0.1
@@ -35,6 +40,15 @@ def test_sample_plan_interpolates_and_holds_the_ends() -> None:
     x, v = sample_plan(Plan(0.0, 0.1, np.array([[3.0, 4.0]])), 0.05)
     np.testing.assert_allclose(x, [3.0, 4.0])
     np.testing.assert_allclose(v, [0.0, 0.0])
+
+
+def test_plan_positions_are_sample_plan_at_many_times() -> None:
+    plan = Plan(10.0, 0.5, np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]]))
+    times = np.linspace(9.0, 12.0, 31)
+    expected = np.array([sample_plan(plan, t)[0] for t in times])
+    np.testing.assert_allclose(plan_positions(plan, times), expected, atol=1e-12)
+    single = Plan(0.0, 0.1, np.array([[3.0, 4.0]]))
+    np.testing.assert_allclose(plan_positions(single, np.array([-1.0, 0.05, 9.0])), [[3, 4]] * 3)
 
 
 def _track(
