@@ -295,16 +295,15 @@ def test_reversing_clearance_backs_away_after_braking() -> None:
 
 
 def _two_crossing_people_min_distance(model: UnicycleModel) -> tuple[float, bool]:
-    """The robot at rest facing north with a plan north; two people walking west at 1.5 m/s,
-    one 0.3 m ahead of it (passing its position in 2 s), one 1.3 m ahead (passing its line in
-    1.3 s): standing, driving on and turning away all stay within reach of one of them.
-    Returns the smallest true centre distance over 6 s and whether the first escape backs
-    away."""
+    """The robot at rest facing north with a plan north; two people side by side walking west
+    at 1.5 m/s, 2 m to its right and 0.3 m and 1.1 m ahead of it (they pass its line in 1.3 s):
+    standing, driving on and turning away all stay within reach of one of them. Returns the
+    smallest true centre distance over 6 s and whether the first escape backs away."""
     profile = StackParams.for_scenario(ETH)
     controller = SafetyController(model, profile.reference, profile.ssa, goal_xy=(0.0, 20.0))
     plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.095 * np.arange(101)]))
     state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
-    agents = np.array([[3.0, 0.3], [2.0, 1.3]])
+    agents = np.array([[2.0, 0.3], [2.0, 1.1]])
     vel = np.array([[-1.5, 0.0], [-1.5, 0.0]])
     first = escape_velocity(
         state,
@@ -330,9 +329,8 @@ def _two_crossing_people_min_distance(model: UnicycleModel) -> tuple[float, bool
 
 
 def test_a_robot_that_can_reverse_backs_away_from_people_crossing_just_ahead() -> None:
-    clear_m = StackParams.for_scenario(ETH).ssa.escape.clear_m
     forward_only = UnicycleModel(replace(HUMAN_ROBOT.limits, v_min_mps=0.0))
-    squeezed, reversed_first = _two_crossing_people_min_distance(forward_only)
-    assert not reversed_first and squeezed < clear_m - 0.1
+    hit, reversed_first = _two_crossing_people_min_distance(forward_only)
+    assert not reversed_first and hit < HUMAN_COLLISION_M
     backed, reversed_first = _two_crossing_people_min_distance(HUMAN_ROBOT)
-    assert reversed_first and backed > squeezed + 0.1
+    assert reversed_first and backed > HUMAN_COLLISION_M
