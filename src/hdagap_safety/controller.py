@@ -9,7 +9,10 @@ filters the goal-stop brake: a stopped robot may have to move out of an agent's 
 When the SSA is infeasible, the step is filtered again with the reference toward the escape
 heading of :mod:`hdagap_safety.escape` (the plan's direction preferred), so that among the
 controls of least violation the robot gets the one that turns and drives out of the trap; it
-keeps that reference until no safety index is active any more.
+keeps that reference until no safety index is active any more. With the escape's anticipation
+(``ssa.escape.anticipation_s > 0``) it also escapes, and keeps escaping, while the plan followed
+from where the robot is would come within ``ssa.escape.clear_m`` of a tracked agent within that
+time.
 """
 
 from __future__ import annotations
@@ -20,8 +23,13 @@ import numpy as np
 
 from hdagap_msgs_py.kinematics import RobotModel, UnicycleModel
 from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
-from hdagap_safety.escape import escape_velocity
-from hdagap_safety.reference import ReferenceController, ReferenceParams, sample_plan
+from hdagap_safety.escape import escape_velocity, path_clearance
+from hdagap_safety.reference import (
+    ReferenceController,
+    ReferenceParams,
+    plan_positions,
+    sample_plan,
+)
 from hdagap_safety.ssa import SSAFilter, SSAInfo, SSAParams, finite_agents
 
 COUNTER_NAMES = ("steps", "modified", "infeasible", "escape", "no_plan", "goal_stop")
@@ -123,7 +131,9 @@ class SafetyController:
         escape = self.ssa.params.escape
         if not self._escaping:
             u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
-            self._escaping = info.infeasible and escape.enabled
+            self._escaping = escape.enabled and (
+                info.infeasible or self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s)
+            )
         if self._escaping:
             self.counters.incr("escape")
             u_escape = self._escape_reference(state, plan, agents_xy, agents_vel, t_s, dt_s)
@@ -135,7 +145,9 @@ class SafetyController:
                 u = u_escape
             # Keep escaping until no safety index is active, or the plan would turn the robot
             # straight back into the trap it just left.
-            self._escaping = info.n_active > 0
+            self._escaping = info.n_active > 0 or self._plan_unsafe(
+                state, plan, agents_xy, agents_vel, t_s
+            )
         if not self._escaping:
             self._escape_heading = None
         if info.modified:
@@ -145,6 +157,30 @@ class SafetyController:
         if info.n_ignored:
             self.counters.incr("ignored_tracks", info.n_ignored)
         return self.model.command_from_control(state, u, dt_s), info
+
+    def _plan_unsafe(
+        self,
+        state: RobotState,
+        plan: Plan | None,
+        agents_xy: np.ndarray,
+        agents_vel: np.ndarray,
+        t_s: float,
+    ) -> bool:
+        """With anticipation: whether following the plan (or, without one, standing still)
+        from where the robot is comes within ``clear_m`` of an agent within
+        ``anticipation_s``."""
+        escape = self.ssa.params.escape
+        if not escape.anticipates:
+            return False
+        times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
+        if plan is None or len(plan.positions_m) == 0:
+            path = np.broadcast_to(state.position, (len(times), 2))
+        else:
+            ahead = plan_positions(plan, t_s + times)
+            path = state.position + ahead - ahead[0]
+        finite = finite_agents(agents_xy, agents_vel)
+        clearance = path_clearance(path, times, agents_xy[finite], agents_vel[finite])
+        return clearance < escape.clear_m
 
     def _escape_reference(
         self,
@@ -163,7 +199,7 @@ class SafetyController:
         turn_rate = limits.yaw_rate_max_radps if isinstance(self.model, UnicycleModel) else math.inf
         # As in the SSA, a track that is not finite says nothing about where to go.
         finite = finite_agents(agents_xy, agents_vel)
-        v_escape, _ = escape_velocity(
+        escape = escape_velocity(
             state,
             agents_xy[finite],
             agents_vel[finite],
@@ -171,7 +207,17 @@ class SafetyController:
             self.ssa.params.escape,
             v_max_mps=limits.v_max_mps,
             turn_rate_radps=turn_rate,
+            accel_mps2=limits.accel_max_mps2,
+            v_min_mps=limits.v_min_mps if isinstance(self.model, UnicycleModel) else 0.0,
             previous_heading_rad=self._escape_heading,
         )
-        self._escape_heading = math.atan2(v_escape[1], v_escape[0])
-        return self.reference.track_velocity(state, v_escape, dt_s)
+        # Only a heading is kept from step to step; braking or backing away is chosen afresh.
+        moving = not escape.reverse and bool(np.any(escape.velocity))
+        self._escape_heading = (
+            math.atan2(escape.velocity[1], escape.velocity[0]) if moving else None
+        )
+        if escape.reverse:
+            # Back away along the heading: the tracking reference never drives backwards.
+            lo, hi = self.model.control_bounds(state, dt_s)
+            return np.clip(np.array([-limits.accel_max_mps2, 0.0]), lo, hi)
+        return self.reference.track_velocity(state, escape.velocity, dt_s)

@@ -16,14 +16,30 @@ leaves the trap toward where it was going. During an escape the previous step's 
 unless another's capped clearance is larger by ``switch_fraction * clear_m``: headings of about
 equal clearance on opposite sides otherwise alternate from step to step, and a unicycle that
 turns back and forth leaves in neither direction. The safety controller uses it as the SSA's
-reference on infeasible steps only: the SSA still filters it, and among the controls of least
+reference on infeasible steps: the SSA still filters it, and among the controls of least
 violation it returns the one nearest this reference (see :mod:`hdagap_safety.qp2d`), so the
 robot turns and drives out where the filter allows.
+
+**Anticipation** (``anticipation_s > 0``; off in the paper's profile). The SSA's index looks one
+derivative ahead, which is enough when agents are as slow as the robot. A robot that needs a
+second to reach full speed or to stop, among people faster than it, is trapped long before the
+index becomes active. With anticipation the controller also escapes whenever the plan itself,
+followed from where the robot is, is predicted to come within ``clear_m`` of a tracked agent
+within ``anticipation_s`` (:func:`path_clearance`; after its last waypoint the plan holds
+still, as the robot would). The escape candidates then follow the robot's dynamics more
+closely: after the turn the speed ramps up at the acceleration limit instead of jumping to full
+speed, and braking to rest where it is (waiting for the agents to pass) is a candidate too,
+preferred over any heading 90 degrees or more off the plan's direction; so is backing away along
+the heading (braking, then reversing at the robot's reverse speed limit) for a robot that can
+reverse (``v_min_mps < 0``), ranked just after braking. The previous heading is kept only
+between two steps that both chose a heading.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,6 +60,10 @@ class EscapeParams:
             among such headings the one nearest the preferred direction is taken.
         switch_fraction: while escaping, the previous heading is kept unless another one's
             clearance (capped at ``clear_m``) is larger by this fraction of ``clear_m``.
+        anticipation_s: with ``> 0``, also escape while the plan is predicted to come within
+            ``clear_m`` of an agent within this many seconds, and score the candidates with the
+            acceleration limit and a braking candidate (see the module docstring); ``0``
+            escapes on infeasible SSA steps only.
     """
 
     enabled: bool = True
@@ -52,6 +72,7 @@ class EscapeParams:
     n_samples: int = 20
     clear_m: float = 0.1
     switch_fraction: float = 0.1
+    anticipation_s: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -62,7 +83,44 @@ class EscapeParams:
             n_samples=at_least(2),
             clear_m=POSITIVE,
             switch_fraction=NON_NEGATIVE,
+            anticipation_s=NON_NEGATIVE,
         )
+
+    @property
+    def anticipates(self) -> bool:
+        return self.enabled and self.anticipation_s > 0
+
+
+def path_clearance(
+    path_xy: FloatArray, times_s: FloatArray, agents_xy: FloatArray, agents_vel: FloatArray
+) -> float:
+    """Closest centre distance between a timed robot path and agents at constant velocity, m.
+
+    Args:
+        path_xy: robot positions, shape (T, 2), m.
+        times_s: their times from now, shape (T,), s.
+        agents_xy: agent centres now, shape (m, 2), m.
+        agents_vel: agent velocities, shape (m, 2), m/s.
+
+    Returns:
+        The smallest distance over the samples; ``inf`` with no agents.
+    """
+    if len(agents_xy) == 0:
+        return math.inf
+    agents = np.asarray(agents_xy)[None] + np.asarray(times_s)[:, None, None] * agents_vel
+    return float(np.linalg.norm(np.asarray(path_xy)[:, None, :] - agents, axis=-1).min())
+
+
+def _ramp_distance(
+    t_s: FloatArray, v0_mps: float, v_max_mps: float, accel_mps2: float
+) -> FloatArray:
+    """Distance covered in ``t_s`` starting at ``v0_mps`` and accelerating at ``accel_mps2`` up
+    to ``v_max_mps`` (``accel_mps2 = inf``: at ``v_max_mps`` throughout)."""
+    if math.isinf(accel_mps2):
+        return v_max_mps * t_s
+    ramp_s = max(v_max_mps - v0_mps, 0.0) / accel_mps2
+    t_ramp = np.minimum(t_s, ramp_s)
+    return v0_mps * t_ramp + 0.5 * accel_mps2 * t_ramp**2 + v_max_mps * (t_s - t_ramp)
 
 
 def predicted_clearance(
@@ -75,12 +133,14 @@ def predicted_clearance(
     turn_rate_radps: float,
     horizon_s: float,
     n_samples: int,
+    accel_mps2: float = math.inf,
 ) -> FloatArray:
     """Closest predicted robot-agent centre distance for each heading, m.
 
     The robot turns from its yaw to the heading at ``turn_rate_radps`` (``inf`` for a holonomic
-    robot: no turn needed), keeping its current velocity meanwhile, then drives at ``v_max_mps``
-    along the heading; agents keep their velocities.
+    robot: no turn needed), keeping its current velocity meanwhile, then drives along the
+    heading, from its current speed up to ``v_max_mps`` at ``accel_mps2`` (``inf``: at
+    ``v_max_mps`` at once); agents keep their velocities.
 
     Args:
         state: robot state.
@@ -91,6 +151,7 @@ def predicted_clearance(
         turn_rate_radps: yaw-rate limit, rad/s.
         horizon_s: prediction horizon, s.
         n_samples: time samples in ``[0, horizon_s]``.
+        accel_mps2: acceleration limit, m/s^2.
 
     Returns:
         Shape (h,); ``inf`` with no agents.
@@ -103,15 +164,76 @@ def predicted_clearance(
     turn_s = turn / turn_rate_radps if np.isfinite(turn_rate_radps) else np.zeros_like(turn)
     coast_s = np.minimum(t[None, :], turn_s[:, None])
     drive_s = np.maximum(t[None, :] - turn_s[:, None], 0.0)
+    drive_m = _ramp_distance(drive_s, state.speed_mps, v_max_mps, accel_mps2)
     direction = np.column_stack([np.cos(headings), np.sin(headings)])
     robot = (
         state.position
         + coast_s[..., None] * state.velocity
-        + drive_s[..., None] * v_max_mps * direction[:, None, :]
+        + drive_m[..., None] * direction[:, None, :]
     )  # (h, T, 2)
     agents = np.asarray(agents_xy)[None, :, :] + t[:, None, None] * np.asarray(agents_vel)[None]
     gaps = np.linalg.norm(robot[:, :, None, :] - agents[None, :, :, :], axis=-1)  # (h, T, m)
     return gaps.min(axis=(1, 2))
+
+
+def braking_clearance(
+    state: RobotState,
+    agents_xy: FloatArray,
+    agents_vel: FloatArray,
+    *,
+    accel_mps2: float,
+    horizon_s: float,
+    n_samples: int,
+) -> float:
+    """Closest predicted centre distance if the robot brakes at ``accel_mps2`` along its
+    velocity and then stays at rest, m (``inf`` with no agents)."""
+    t = np.linspace(0.0, horizon_s, n_samples)
+    speed = state.speed_mps
+    t_stop = np.minimum(t, speed / accel_mps2)
+    travelled = speed * t_stop - 0.5 * accel_mps2 * t_stop**2
+    direction = state.velocity / speed if speed > 0 else np.zeros(2)
+    path = state.position + travelled[:, None] * direction
+    return path_clearance(path, t, agents_xy, agents_vel)
+
+
+STOP_OFFSET_RAD = 0.5 * math.pi
+"""With anticipation, braking to rest counts as this far off the preferred direction: waiting
+for the agents to pass beats turning away from the plan by a right angle or more."""
+
+
+def reversing_clearance(
+    state: RobotState,
+    agents_xy: FloatArray,
+    agents_vel: FloatArray,
+    *,
+    v_min_mps: float,
+    accel_mps2: float,
+    horizon_s: float,
+    n_samples: int,
+) -> float:
+    """Closest predicted centre distance if the robot, without turning, brakes at
+    ``accel_mps2`` and then drives backwards at ``-v_min_mps``, m (``inf`` with no agents)."""
+    t = np.linspace(0.0, horizon_s, n_samples)
+    heading = np.array([np.cos(state.yaw_rad), np.sin(state.yaw_rad)])
+    v0 = float(np.dot(state.velocity, heading))
+    t_ramp = np.minimum(t, max(v0 - v_min_mps, 0.0) / accel_mps2)
+    travelled = v0 * t_ramp - 0.5 * accel_mps2 * t_ramp**2 + v_min_mps * (t - t_ramp)
+    path = state.position + travelled[:, None] * heading
+    return path_clearance(path, t, agents_xy, agents_vel)
+
+
+class Escape(NamedTuple):
+    """The chosen escape.
+
+    Attributes:
+        velocity: velocity to steer toward, m/s (zero: brake to rest).
+        clearance_m: its predicted clearance, m.
+        reverse: back away along the heading instead (``velocity`` then points backwards).
+    """
+
+    velocity: FloatArray
+    clearance_m: float
+    reverse: bool = False
 
 
 def escape_velocity(
@@ -123,9 +245,11 @@ def escape_velocity(
     *,
     v_max_mps: float,
     turn_rate_radps: float,
+    accel_mps2: float = math.inf,
+    v_min_mps: float = 0.0,
     previous_heading_rad: float | None = None,
-) -> tuple[FloatArray, float]:
-    """Full-speed velocity along the best escape heading, and its predicted clearance.
+) -> Escape:
+    """Velocity toward the best escape, and its predicted clearance.
 
     Args:
         state: robot state.
@@ -136,11 +260,18 @@ def escape_velocity(
         params: escape parameters.
         v_max_mps: robot speed limit, m/s.
         turn_rate_radps: yaw-rate limit, rad/s (``inf`` for a holonomic robot).
-        previous_heading_rad: the heading chosen at the previous step of this escape, if any.
+        accel_mps2: acceleration limit, m/s^2; used with ``params.anticipates`` only.
+        v_min_mps: minimum forward speed, m/s; below zero (and with ``params.anticipates``)
+            backing away is a candidate.
+        previous_heading_rad: the heading chosen at the previous step of this escape, if any
+            (``None`` also when the previous step braked or backed away).
 
     Returns:
-        ``(v_des (2,), clearance_m)``.
+        Full speed along the best heading; with ``params.anticipates`` also zero when braking
+        to rest is best, or backing away at ``-v_min_mps`` (``reverse``).
     """
+    anticipates = params.anticipates
+    reverse_index = -1
     headings = np.linspace(-np.pi, np.pi, params.n_headings, endpoint=False)
     clearance = predicted_clearance(
         state,
@@ -151,18 +282,52 @@ def escape_velocity(
         turn_rate_radps=turn_rate_radps,
         horizon_s=params.horizon_s,
         n_samples=params.n_samples,
+        accel_mps2=accel_mps2 if anticipates else math.inf,
     )
     if preferred_dir is not None and float(np.hypot(*preferred_dir)) > 0:
         preferred = float(np.arctan2(preferred_dir[1], preferred_dir[0]))
     else:
         preferred = state.yaw_rad
     off = np.abs(np.angle(np.exp(1j * (headings - preferred))))
+    velocities = v_max_mps * np.column_stack([np.cos(headings), np.sin(headings)])
+    first_heading = 0
+    if anticipates and math.isfinite(accel_mps2):
+        stop = braking_clearance(
+            state,
+            agents_xy,
+            agents_vel,
+            accel_mps2=accel_mps2,
+            horizon_s=params.horizon_s,
+            n_samples=params.n_samples,
+        )
+        # First, so that it wins the tie with a heading exactly a right angle off.
+        clearance = np.insert(clearance, 0, stop)
+        off = np.insert(off, 0, STOP_OFFSET_RAD)
+        velocities = np.vstack([np.zeros(2), velocities])
+        first_heading = 1
+        if v_min_mps < 0:
+            back = reversing_clearance(
+                state,
+                agents_xy,
+                agents_vel,
+                v_min_mps=v_min_mps,
+                accel_mps2=accel_mps2,
+                horizon_s=params.horizon_s,
+                n_samples=params.n_samples,
+            )
+            heading = np.array([np.cos(state.yaw_rad), np.sin(state.yaw_rad)])
+            clearance = np.insert(clearance, 1, back)
+            off = np.insert(off, 1, STOP_OFFSET_RAD)
+            velocities = np.insert(velocities, 1, v_min_mps * heading, axis=0)
+            reverse_index = 1
+            first_heading = 2
     capped = np.minimum(clearance, params.clear_m)
     # Lexicographic: capped clearance first, then closeness to the preferred direction.
     best = int(np.lexsort((off, -capped))[0])
     if previous_heading_rad is not None:
-        kept = int(np.argmin(np.abs(np.angle(np.exp(1j * (headings - previous_heading_rad))))))
+        kept = first_heading + int(
+            np.argmin(np.abs(np.angle(np.exp(1j * (headings - previous_heading_rad)))))
+        )
         if capped[kept] + params.switch_fraction * params.clear_m >= capped[best]:
             best = kept
-    heading = headings[best]
-    return v_max_mps * np.array([np.cos(heading), np.sin(heading)]), float(clearance[best])
+    return Escape(velocities[best].copy(), float(clearance[best]), best == reverse_index)

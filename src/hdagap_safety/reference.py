@@ -15,7 +15,8 @@ a control:
 * holonomic: ``u = (v_des - v) / dt``;
 * unicycle: heading error ``alpha`` to ``v_des``, ``omega = alpha / tau_heading`` and forward
   speed ``|v_des| max(cos alpha, 0)``, so the robot turns (almost) in place when the plan lies
-  to its side or behind it, and never asks for reverse.
+  to its side or behind it, and never asks for reverse (a robot that can reverse uses it only
+  to escape, :mod:`hdagap_safety.escape`).
 
 The result is clipped to the model's admissible control box.
 """
@@ -89,6 +90,15 @@ def sample_plan(plan: Plan, t_s: float) -> tuple[FloatArray, FloatArray]:
     return positions[i] + frac * (positions[i + 1] - positions[i]), velocity
 
 
+def plan_positions(plan: Plan, times_s: FloatArray) -> FloatArray:
+    """Positions the plan prescribes at many times at once, shape (T, 2), m: linear between
+    waypoints, the first one held before the plan's start and the last one after its end (as
+    :func:`sample_plan`)."""
+    steps = (np.asarray(times_s, dtype=float) - plan.stamp_s) / plan.dt_s
+    index = np.arange(len(plan.positions_m))
+    return np.column_stack([np.interp(steps, index, plan.positions_m[:, k]) for k in range(2)])
+
+
 class ReferenceController:
     """Computes the tracking control ``u_r`` that the SSA then filters."""
 
@@ -149,5 +159,5 @@ class ReferenceController:
                 heading_error = math.atan2(math.sin(heading_error), math.cos(heading_error))
                 omega = heading_error / self.params.heading_time_constant_s
                 forward = speed_des * max(math.cos(heading_error), 0.0)
-            u = np.array([(forward - state.speed_mps) / dt_s, omega])
+            u = np.array([(forward - self.model.forward_speed_mps(state)) / dt_s, omega])
         return np.clip(u, lo, hi)
