@@ -104,6 +104,30 @@ def test_overtaking_agent_is_escaped_sideways() -> None:
     assert float(np.hypot(*v)) == pytest.approx(0.02)
 
 
+def _closed_loop_min_distance(
+    controller: SafetyController,
+    model: UnicycleModel,
+    plan: Plan,
+    state: RobotState,
+    agents: np.ndarray,
+    vel: np.ndarray,
+    steps: int = 60,
+) -> float:
+    """Run ``controller`` on exact tracks of agents walking at constant velocity; returns the
+    smallest true robot-agent centre distance over ``steps`` control steps."""
+    agents, vel = np.atleast_2d(agents).astype(float), np.atleast_2d(vel).astype(float)
+    closest = math.inf
+    for step in range(steps):
+        tracks = empty_tracks(len(agents))
+        tracks["x"], tracks["y"] = agents[:, 0], agents[:, 1]
+        tracks["vx"], tracks["vy"] = vel[:, 0], vel[:, 1]
+        cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
+        state = model.step(state, cmd, DT_S)
+        agents = agents + DT_S * vel
+        closest = min(closest, float(np.min(np.linalg.norm(agents - state.position, axis=1))))
+    return closest
+
+
 def _pincer_min_distance(escape: bool) -> float:
     """A robot at rest facing +y, with agents closing head-on from ahead and behind, and a plan
     straight ahead. Returns the smallest true distance over 6 s (tracks are exact here)."""
@@ -113,15 +137,7 @@ def _pincer_min_distance(escape: bool) -> float:
     state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
     agents = np.array([[0.0, 0.09], [0.0, -0.09]])
     vel = np.array([[0.0, -0.02], [0.0, 0.02]])
-    closest = math.inf
-    for step in range(60):
-        tracks = empty_tracks(2)
-        tracks["x"], tracks["y"] = agents[:, 0], agents[:, 1]
-        tracks["vx"], tracks["vy"] = vel[:, 0], vel[:, 1]
-        cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
-        state = UNICYCLE.step(state, cmd, DT_S)
-        agents = agents + DT_S * vel
-        closest = min(closest, float(np.min(np.linalg.norm(agents - state.position, axis=1))))
+    closest = _closed_loop_min_distance(controller, UNICYCLE, plan, state, agents, vel)
     assert (controller.counters.values["escape"] > 0) == escape
     return closest
 
@@ -246,15 +262,9 @@ def _human_scene_min_distance(
     controller = SafetyController(model, profile.reference, ssa, goal_xy=(0.0, 20.0))
     plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.095 * np.arange(101)]))
     state = RobotState(0.0, 0.0, math.pi / 2, 0.0, speed_mps)
-    agent, vel = np.array(agent_xy), np.array(agent_vel)
-    closest = math.inf
-    for step in range(60):
-        tracks = empty_tracks(1)
-        tracks["x"], tracks["y"], tracks["vx"], tracks["vy"] = agent[0], agent[1], *vel
-        cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
-        state = model.step(state, cmd, DT_S)
-        agent = agent + DT_S * vel
-        closest = min(closest, float(np.linalg.norm(agent - state.position)))
+    closest = _closed_loop_min_distance(
+        controller, model, plan, state, np.array(agent_xy), np.array(agent_vel)
+    )
     return closest, controller.counters.values["escape"]
 
 
@@ -316,15 +326,7 @@ def _two_crossing_people_min_distance(model: UnicycleModel) -> tuple[float, bool
         accel_mps2=model.limits.accel_max_mps2,
         v_min_mps=model.limits.v_min_mps,
     )
-    closest = math.inf
-    for step in range(60):
-        tracks = empty_tracks(2)
-        tracks["x"], tracks["y"] = agents[:, 0], agents[:, 1]
-        tracks["vx"], tracks["vy"] = vel[:, 0], vel[:, 1]
-        cmd, _ = controller.step(state, plan, tracks, step * DT_S, DT_S)
-        state = model.step(state, cmd, DT_S)
-        agents = agents + DT_S * vel
-        closest = min(closest, float(np.min(np.linalg.norm(agents - state.position, axis=1))))
+    closest = _closed_loop_min_distance(controller, model, plan, state, agents, vel)
     return closest, first.reverse
 
 
