@@ -284,19 +284,28 @@ def test_closed_file_reads_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
     )  # fmt: skip
 
 
-def test_unclosed_file_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
-    path = tmp_path / "killed.mcap"
-    chunk = 2048
-    writer = RecordingWriter(path, chunk_size_bytes=chunk, flush_interval_s=3600.0)
+KILLED_CHUNK_BYTES = 2048
+
+
+def _open_writer_with_500_twists(path: Path) -> RecordingWriter:
+    """A writer of small chunks, 500 ``/cmd_vel`` written and never flushed by time: the file as
+    a SIGKILL would leave it, while the writer stays open."""
+    writer = RecordingWriter(path, chunk_size_bytes=KILLED_CHUNK_BYTES, flush_interval_s=3600.0)
     writer.add_topic("/cmd_vel", "geometry_msgs/msg/Twist")
     for i in range(500):
         writer.write("/cmd_vel", _twist(i), i, i)
+    return writer
+
+
+def test_unclosed_file_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    writer = _open_writer_with_500_twists(path)
     # Read while the writer is still open: what a SIGKILL at this instant would leave behind.
     recording = Recording(path)
     assert not recording.complete
     got = [m.data for m in recording.messages()]
     assert got == [_twist(i) for i in range(len(got))]
-    assert 500 - len(got) <= chunk // len(_twist(0))
+    assert 500 - len(got) <= KILLED_CHUNK_BYTES // len(_twist(0))
     with pytest.raises(McapError), path.open("rb") as stream:
         make_reader(stream).get_summary()  # the stock seeking reader needs the footer
     writer.close()
@@ -334,11 +343,7 @@ def test_killed_writer_leaves_every_complete_chunk_readable(tmp_path: Path) -> N
     reader that does not need the footer reads all complete chunks; rosbags needs the footer
     and reads the recovered copy."""
     path = tmp_path / "killed.mcap"
-    chunk = 2048
-    writer = RecordingWriter(path, chunk_size_bytes=chunk, flush_interval_s=3600.0)
-    writer.add_topic("/cmd_vel", "geometry_msgs/msg/Twist")
-    for i in range(500):
-        writer.write("/cmd_vel", _twist(i), i, i)
+    writer = _open_writer_with_500_twists(path)
     left = path.read_bytes()
     chunk_ends = []
     with path.open("rb") as stream, contextlib.suppress(EndOfFile):
@@ -353,7 +358,8 @@ def test_killed_writer_leaves_every_complete_chunk_readable(tmp_path: Path) -> N
         ours = [m.data for m in Recording(tmp_path / "left.mcap").messages()]
         stock = _stock_streaming_read(data)
         assert ours == stock == [_twist(i) for i in range(len(stock))]
-        # Complete chunks hold about chunk // message-record bytes each; nothing else is lost.
+        # Complete chunks hold about KILLED_CHUNK_BYTES // message-record bytes each; nothing
+        # else is lost.
         per_chunk = len(stock) / complete_chunks
         assert 500 - len(stock) <= 2 * per_chunk
         with pytest.raises(AnyReaderError), AnyReader([tmp_path / "left.mcap"]) as bag:
