@@ -27,6 +27,7 @@ from hdagap_msgs_py.topics import (
     GOAL_POSE,
     ODOM,
     PLAN,
+    RECORDER_MATCHED_TOPIC,
     SAFE_DISTANCES,
     SCAN,
     TOPICS,
@@ -114,6 +115,46 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
 }
 """The contract topics each node subscribes to: a node whose subscriptions all show up in the
 graph has finished starting (they are created in its constructor)."""
+
+PUBLICATIONS: dict[str, tuple[str, ...]] = {
+    "tracking": (TRACKS,),
+    "uncertainty": (SAFE_DISTANCES,),
+    "planner": (PLAN,),
+    "safety": (CMD_VEL,),
+}
+"""The contract topics each stack node always publishes (the planner's optional
+``/hdagap/markers`` aside; the simulator knows its own writers)."""
+
+
+def unmatched_writers(
+    recorder_matched: Mapping[str, int] | None,
+    nodes: Iterable[str],
+    own_topics: Iterable[str],
+) -> list[str]:
+    """The writers the recorder has not matched yet, as readable reasons to wait.
+
+    Args:
+        recorder_matched: the recorder's last report on
+            :data:`~hdagap_msgs_py.topics.RECORDER_MATCHED_TOPIC` (writers matched per recorded
+            topic), ``None`` before the first.
+        nodes: the nodes that should be up; each brings the writers of :data:`PUBLICATIONS`.
+        own_topics: the topics the caller itself writes (one writer each).
+
+    Returns:
+        One reason per topic the recorder records with fewer writers matched than expected
+        (more is fine: e.g. the orchestrator's own ``/cmd_vel``); empty when nothing is missing.
+    """
+    if recorder_matched is None:
+        return [f"the recorder's report on {RECORDER_MATCHED_TOPIC}"]
+    writers = dict.fromkeys(own_topics, 1)
+    for name in nodes:
+        for topic in PUBLICATIONS.get(name, ()):
+            writers[topic] = writers.get(topic, 0) + 1
+    return [
+        f"{n - recorder_matched[topic]} writer(s) of {topic} not matched by the recorder"
+        for topic, n in writers.items()
+        if topic in recorder_matched and recorder_matched[topic] < n
+    ]
 
 
 class ParameterError(ValueError):

@@ -13,6 +13,10 @@ message's stamp, else 0); wall time otherwise. ``publish_time`` is the message's
 message also produces a ``/tf`` message (``tf2_msgs/msg/TFMessage``: map -> odom -> base_link ->
 base_scan, at the odometry stamp) so that Foxglove can place scans and markers.
 
+How many writers of each topic its readers have matched goes out (latched) on
+:data:`~hdagap_msgs_py.topics.RECORDER_MATCHED_TOPIC` whenever that changes, checked every loop
+turn of at most :data:`SPIN_TIMEOUT_S`: the simulator waits for it before its first step.
+
 Durability (see :mod:`hdagap_bringup.mcap_io`): chunks of at most 256 KiB or 1 s; SIGKILL loses
 only the open chunk; SIGINT / SIGTERM stop the loop, close the file with its summary and indexes,
 and lose nothing. Exit status: 0 after a clean close, 2 for bad arguments or an unwritable output.
@@ -21,6 +25,7 @@ and lose nothing. Exit status: 0 after a clean close, 2 for bad arguments or an 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import time
@@ -35,8 +40,10 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
 from hdagap_bringup.mcap_io import CHUNK_SIZE_BYTES, FLUSH_INTERVAL_S, RecordingWriter
 from hdagap_bringup.mcap_schemas import (
@@ -48,7 +55,16 @@ from hdagap_bringup.mcap_schemas import (
     tf_message_definition,
 )
 from hdagap_bringup.ros_types import message_class, qos_profile
-from hdagap_msgs_py.topics import CLOCK, ODOM, TF, TOPICS, TOPICS_BY_NAME, TopicSpec
+from hdagap_msgs_py.topics import (
+    CLOCK,
+    LATCHED_QOS,
+    ODOM,
+    RECORDER_MATCHED_TOPIC,
+    TF,
+    TOPICS,
+    TOPICS_BY_NAME,
+    TopicSpec,
+)
 
 RECORDER_DEPTH = 100
 """Minimum history depth of the recorder's subscriptions."""
@@ -76,10 +92,15 @@ class RecorderNode(Node):
         # either the wall clock or, in sim time, the last /clock received (what ROS time is).
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._sim_time_ns = 0
+        self._readers: dict[str, Subscription] = {}
+        self._matched: dict[str, int] | None = None
+        self._matched_pub = self.create_publisher(
+            String, RECORDER_MATCHED_TOPIC, qos_profile(LATCHED_QOS, role="writer")
+        )
         for spec in topics:
             channel = self.resolve_topic_name(spec.name)  # with remappings applied
             writer.add_topic(channel, spec.type_name)
-            self.create_subscription(
+            self._readers[spec.name] = self.create_subscription(
                 message_class(spec.type_name),
                 spec.name,
                 partial(self._on_message, channel, spec, starts_with_stamp(spec.type_name)),
@@ -92,6 +113,13 @@ class RecorderNode(Node):
             self.create_subscription(
                 Clock, CLOCK, self._on_clock, qos_profile(TOPICS_BY_NAME[CLOCK].qos), raw=True
             )
+
+    def report_matches(self) -> None:
+        """Publish how many writers each topic's reader has matched, if that changed."""
+        matched = {name: sub.get_publisher_count() for name, sub in self._readers.items()}
+        if matched != self._matched:
+            self._matched = matched
+            self._matched_pub.publish(String(data=json.dumps(matched)))
 
     def _on_clock(self, data: bytes) -> None:
         self._sim_time_ns = leading_stamp_ns(data)
@@ -211,9 +239,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"recording {len(writer.message_counts)} topics to {args.output} "
             f"(chunks <= {args.chunk_size} B or {args.flush_interval} s, {args.compression})"
         )
+        next_report = 0.0
         while not stop.is_set:
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             writer.flush_if_due()
+            if time.monotonic() >= next_report:
+                node.report_matches()
+                next_report = time.monotonic() + SPIN_TIMEOUT_S
         node.get_logger().info(
             f"closing {args.output}: "
             + ", ".join(f"{t} {n}" for t, n in writer.message_counts.items())

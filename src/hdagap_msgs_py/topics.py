@@ -22,6 +22,14 @@ MARKERS = "/hdagap/markers"
 GROUND_TRUTH = "/hdagap/ground_truth"
 CLEARANCE = "/hdagap/clearance"
 
+RECORDER_MATCHED_TOPIC = "/hdagap/recorder/matched"
+"""The recorder (``std_msgs/String``, latched; JSON ``{topic: writers matched}``): how many
+writers of each recorded topic its readers have matched, published when that changes. The
+simulator starts stepping only once the recorder has matched every writer of the nodes it waits
+for (:data:`hdagap_bringup.graph.PUBLICATIONS`): a writer matched later than its history lasts
+(100 messages, under a second of a lockstep run) would lose the run's first messages to the
+recording. Not part of the recorded contract."""
+
 FRAME_MAP = "map"
 FRAME_ODOM = "odom"
 FRAME_BASE_LINK = "base_link"

@@ -14,11 +14,12 @@ command it has:
   answer a repeated step without handling it twice).
 
 Before the first step the node waits for the ``wait_for_nodes`` to be up (their subscriptions
-visible), then ``settle_s`` for discovery among them. At the end of the episode it writes
-``result_file`` (outcome, trajectory, latencies) and exits 0; a node that does not answer within
-``lockstep_timeout_s`` ends the run with exit code 3. The latency of a step is the wall time from
-its scan's publication to the arrival of the command computed from it (matched by the stamped
-copy of ``/cmd_vel``; a repeated step is not timed).
+visible, the simulator's writers matched by their readers and, with the recorder among them,
+every writer of theirs matched by the recorder), then ``settle_s`` for discovery among them. At
+the end of the episode it writes ``result_file`` (outcome, trajectory, latencies) and exits 0; a
+node that does not answer within ``lockstep_timeout_s`` ends the run with exit code 3. The
+latency of a step is the wall time from its scan's publication to the arrival of the command
+computed from it (matched by the stamped copy of ``/cmd_vel``; a repeated step is not timed).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan, PointCloud2
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 from hdagap_bringup.graph import (
     PLANNER_DONE_TOPIC,
@@ -40,6 +41,7 @@ from hdagap_bringup.graph import (
     SUBSCRIPTIONS,
     default_parameters,
     scenario_of,
+    unmatched_writers,
 )
 from hdagap_bringup.node_runtime import EXIT_FAILURE, EXIT_OK, GraphNode, run_node
 from hdagap_msgs_py import codecs
@@ -49,7 +51,9 @@ from hdagap_msgs_py.topics import (
     CMD_VEL,
     GOAL_POSE,
     GROUND_TRUTH,
+    LATCHED_QOS,
     ODOM,
+    RECORDER_MATCHED_TOPIC,
     RELIABLE_QOS,
     SCAN,
 )
@@ -93,6 +97,10 @@ class SimNode(GraphNode):
             else None
         )
 
+        self.recorder_matched: dict[str, int] | None = None
+        if "recorder" in self.expected_nodes:
+            self.subscribe(String, RECORDER_MATCHED_TOPIC, self.on_recorder_matched, LATCHED_QOS)
+
         self.cmd: VelocityCommand = STOP
         self.cmd_received_wall = -float("inf")
         self.answer: VelocityCommand | None = None
@@ -125,6 +133,9 @@ class SimNode(GraphNode):
             self.latency_s.append(time.perf_counter() - published)
         if stamp_ns == self.step_ns:
             self.answer = codecs.decode_twist(msg.twist)
+
+    def on_recorder_matched(self, msg: String) -> None:
+        self.recorder_matched = {str(k): int(v) for k, v in json.loads(msg.data).items()}
 
     def on_planner_done(self, msg: Clock) -> None:
         self.planner_done_ns = max(self.planner_done_ns, codecs.decode_clock(msg))
@@ -203,11 +214,19 @@ class SimNode(GraphNode):
             matched = publisher.get_subscription_count()
             if matched < wanted:
                 missing.append(f"{wanted - matched} reader(s) of {topic}")
+        missing.extend(self.writers_unmatched_by_recorder())
         if self.lockstep and not self.stamped_cmd_sub.get_publisher_count():
             missing.append(f"a {STAMPED_CMD_TOPIC} publisher")
         if self.done_sub is not None and not self.done_sub.get_publisher_count():
             missing.append(f"a {PLANNER_DONE_TOPIC} publisher")
         return missing
+
+    def writers_unmatched_by_recorder(self) -> list[str]:
+        """What the recorder (if expected) has not matched yet of the graph's writers."""
+        if "recorder" not in self.expected_nodes:
+            return []
+        own = [topic for topic, _ in self.contract_publishers()] + [GOAL_POSE]
+        return unmatched_writers(self.recorder_matched, self.expected_nodes, own)
 
     def contract_publishers(self) -> list[tuple[str, Any]]:
         """The simulator's publishers of contract topics, by topic."""

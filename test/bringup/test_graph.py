@@ -233,6 +233,10 @@ def test_lockstep_episode_reaches_the_goal_and_records_every_topic(
     # safe-distance tables for 504 steps + repeats). Twice the steps still catches a loop.
     for topic in ("/hdagap/tracks", "/hdagap/safe_distances"):
         assert steps <= counts[topic] <= 2 * per_step, topic
+    # The recorder matched every writer before the first step (the simulator waits for that), so
+    # it holds every table the uncertainty node sent: one per track table it received.
+    stats = json.loads((record.parent / "stats" / "uncertainty.json").read_text())
+    assert counts["/hdagap/safe_distances"] == len(stats["timings_s"]["uncertainty"])
     assert steps <= counts[CMD_VEL] <= per_step + 5  # plus the zero commands at shutdown
     assert steps / 6 <= counts["/hdagap/plan"] <= steps / 5 + 2 + repeats  # every 5 steps or more
     # Markers come with each plan (not each step), a repeated step's plan excepted.

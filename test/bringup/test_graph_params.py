@@ -335,3 +335,27 @@ def test_robot_and_live_replay_run_the_stack_of_the_scenario_given(command: list
     assert params["tracking"]["detector.agent_radius_m"] == pytest.approx(0.3)
     default = cli._stack_scenario(cli.build_parser().parse_args(command))
     assert default.name == "paper-20" and default.v_max_mps == pytest.approx(0.02)
+
+
+def test_the_simulator_waits_until_the_recorder_matched_every_writer_of_the_graph() -> None:
+    nodes = (*STACK_NODES, "recorder")
+    own = ("/clock", "/odom", "/scan", "/goal_pose")
+    everything = dict.fromkeys(
+        ("/clock", "/odom", "/scan", "/goal_pose", "/hdagap/tracks", "/hdagap/plan"), 1
+    ) | {"/hdagap/safe_distances": 1, "/cmd_vel": 2, "/hdagap/markers": 0}
+    assert graph.unmatched_writers(None, nodes, own) == [
+        "the recorder's report on /hdagap/recorder/matched"
+    ]
+    # More writers than the graph's own (the orchestrator's /cmd_vel) and an optional one absent
+    # (no markers) are fine.
+    assert graph.unmatched_writers(everything, nodes, own) == []
+    late = everything | {"/hdagap/safe_distances": 0, "/scan": 0}
+    assert graph.unmatched_writers(late, nodes, own) == [
+        "1 writer(s) of /scan not matched by the recorder",
+        "1 writer(s) of /hdagap/safe_distances not matched by the recorder",
+    ]
+    # Only what the recorder records, and only the writers of the nodes that were started.
+    assert graph.unmatched_writers({"/scan": 1}, nodes, own) == []
+    assert graph.unmatched_writers(late, ("tracking", "recorder"), own) == [
+        "1 writer(s) of /scan not matched by the recorder"
+    ]

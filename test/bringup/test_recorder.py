@@ -118,6 +118,45 @@ node.destroy_node()
 rclpy.shutdown()
 """
 
+# Follows the recorder's reports on /hdagap/recorder/matched while it creates writers on
+# /hdagap/tracks and /cmd_vel, then destroys the tracks writer; prints each report it waited for.
+MATCH_FOLLOWER = r"""
+import json, sys, time
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+from geometry_msgs.msg import Twist
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+from hdagap_bringup.ros_types import qos_profile
+from hdagap_msgs_py.topics import LATCHED_QOS, RECORDER_MATCHED_TOPIC, TOPICS_BY_NAME
+
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node("match_follower")
+reports = []
+node.create_subscription(String, RECORDER_MATCHED_TOPIC,
+                         lambda m: reports.append(json.loads(m.data)), qos_profile(LATCHED_QOS))
+
+def wait_for(wanted):
+    deadline = time.monotonic() + 20
+    while not reports or any(reports[-1].get(t) != n for t, n in wanted.items()):
+        if time.monotonic() > deadline:
+            sys.exit(f"no report with {wanted}; last {reports[-1:]}")
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print(json.dumps(reports[-1]), flush=True)
+
+wait_for({"/hdagap/tracks": 0, "/cmd_vel": 0})
+def writer(cls, topic):
+    return node.create_publisher(cls, topic, qos_profile(TOPICS_BY_NAME[topic].qos, role="writer"))
+
+tracks = writer(PointCloud2, "/hdagap/tracks")
+cmd = writer(Twist, "/cmd_vel")
+wait_for({"/hdagap/tracks": 1, "/cmd_vel": 1})
+node.destroy_publisher(tracks)
+wait_for({"/hdagap/tracks": 0, "/cmd_vel": 1})
+node.destroy_node()
+rclpy.shutdown()
+"""
+
 FIXTURE_TOPICS = ("/clock", "/scan", "/odom", "/hdagap/plan", "/cmd_vel", "/hdagap/tracks")
 STAMPED = {"/scan", "/odom", "/hdagap/plan", "/hdagap/tracks", "/tf"}
 STEP_NS = 100_000_000
@@ -469,6 +508,29 @@ def test_records_fixture_publisher_and_closes_on_sigint(
         assert transforms[1].transform.translation.x == pytest.approx(0.1 * i)
         assert transforms[1].transform.rotation.w == pytest.approx(math.cos(0.05 * i))
         assert message.publish_time_ns == sorted(odom_stamps)[i]
+
+
+def test_recorder_reports_the_writers_it_has_matched(
+    tmp_path: Path, ros_env: dict[str, str]
+) -> None:
+    recorder = _start_recorder(ros_env, tmp_path / "run.mcap")
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", MATCH_FOLLOWER],
+            env=ros_env,
+            capture_output=True,
+            timeout=TIMEOUT_S * 2,
+            check=False,
+        )
+    finally:
+        assert _stop(recorder, signal.SIGINT) == 0, (tmp_path / "recorder.log").read_text()
+    assert done.returncode == 0, done.stderr.decode()
+    reports = [json.loads(line) for line in done.stdout.decode().splitlines()]
+    # Every recorded topic is reported, with the writers matched at the time.
+    assert [set(r) for r in reports] == [{t.name for t in TOPICS}] * 3
+    assert [(r["/hdagap/tracks"], r["/cmd_vel"], r["/scan"]) for r in reports] == [
+        (0, 0, 0), (1, 1, 0), (0, 1, 0),
+    ]  # fmt: skip
 
 
 def test_sigkill_loses_at_most_the_last_chunk(tmp_path: Path, ros_env: dict[str, str]) -> None:
