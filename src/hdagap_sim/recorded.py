@@ -5,6 +5,15 @@ The packaged copy (``data/ewap.npz``, see ``data/README.md``) has one row per pe
 interpolated linearly between their rows onto the control grid ``t0 + k dt`` and exists only
 between their first and last row (a gap in a person's rows is bridged by the same line).
 
+Walking in (``lead_in_s``). Annotation begins where the annotators first marked a person, which
+for most of them is not where they came from: in ETH 233 of 360 people, in Hotel 88 of 390,
+begin more than 2 m inside the area the sequence covers, some about 1 m from where the robot
+is. Replayed as they are, they materialise there, which no sensor could have seen coming. With
+``lead_in_s > 0`` every person instead walks in: for ``lead_in_s`` before their first row they
+are on the straight line of their first 0.4 s, at its speed (a person whose first rows do not
+move stands there). The grid still starts at the recording's first row, so that an episode's
+start step means the same time with and without a lead-in.
+
 The whole sequence is resampled once per process onto a grid of step ``dt`` from its first row
 (:func:`replay_grid`); an episode starts at a grid index, so every position it sees is an exact
 interpolation and a step's motion is the straight segment between two grid samples.
@@ -95,18 +104,25 @@ class ReplayGrid:
 
 
 @lru_cache(maxsize=8)
-def replay_grid(name: str, dt_s: float) -> ReplayGrid:
-    """The recording ``name`` resampled every ``dt_s`` (cached per process)."""
+def replay_grid(name: str, dt_s: float, lead_in_s: float = 0.0) -> ReplayGrid:
+    """The recording ``name`` resampled every ``dt_s`` (cached per process), every person
+    walking in for ``lead_in_s`` before their first row (see the module docstring)."""
+    if lead_in_s < 0:
+        raise ValueError(f"lead_in_s must be >= 0, got {lead_in_s}")
     rec = load_recording(name)
     start_s = float(rec.time_s.min())
     n_steps = int(np.floor((rec.time_s.max() - start_s) / dt_s + 1e-9)) + 1
     steps, ids, xys = [], [], []
     bounds = np.flatnonzero(np.diff(rec.ped_id)) + 1
     for rows in np.split(np.arange(len(rec.ped_id)), bounds):
-        t = rec.time_s[rows]
+        t, xy = rec.time_s[rows], rec.xy_m[rows]
+        if lead_in_s > 0:
+            velocity = (xy[1] - xy[0]) / (t[1] - t[0]) if len(t) > 1 else np.zeros(2)
+            t = np.concatenate([[t[0] - lead_in_s], t])
+            xy = np.vstack([xy[0] - lead_in_s * velocity, xy])
         # Grid steps within [first row, last row]; the tolerance keeps an endpoint that is a
         # grid time up to rounding.
-        k_lo = int(np.ceil((t[0] - start_s) / dt_s - 1e-9))
+        k_lo = max(0, int(np.ceil((t[0] - start_s) / dt_s - 1e-9)))
         k_hi = int(np.floor((t[-1] - start_s) / dt_s + 1e-9))
         k = np.arange(k_lo, k_hi + 1)
         if len(k) == 0:
@@ -114,7 +130,6 @@ def replay_grid(name: str, dt_s: float) -> ReplayGrid:
         tk = start_s + k * dt_s
         steps.append(k)
         ids.append(np.full(len(k), rec.ped_id[rows[0]]))
-        xy = rec.xy_m[rows]
         xys.append(np.column_stack([np.interp(tk, t, xy[:, 0]), np.interp(tk, t, xy[:, 1])]))
     step = np.concatenate(steps)
     ped = np.concatenate(ids)

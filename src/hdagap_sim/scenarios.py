@@ -92,11 +92,14 @@ class Scenario(GoalBox):
     # comes within spawn_clearance_start_m of the start during the first start_clear_s and no
     # person's recording begins within appear_clearance_m of the straight crossing during the
     # first appear_window_s (they would materialise next to the robot), and, with
-    # mirror_crossing, whether it runs from the goal to the start instead.
+    # mirror_crossing, whether it runs from the goal to the start instead. Every person walks in
+    # for lead_in_s before their recording begins (hdagap_sim.recorded), so that no one
+    # materialises in mid-scene.
     start_clear_s: float = 0.0
     appear_clearance_m: float = 0.0
     appear_window_s: float = 0.0
     mirror_crossing: bool = False
+    lead_in_s: float = 0.0
     # Sensor
     sensor_range_m: float = 0.2
     range_noise_sigma_m: float = 0.01
@@ -132,6 +135,7 @@ class Scenario(GoalBox):
             start_clear_s=NON_NEGATIVE,
             appear_clearance_m=NON_NEGATIVE,
             appear_window_s=NON_NEGATIVE,
+            lead_in_s=NON_NEGATIVE,
             stack_profile=one_of(*STACK_PROFILE_NAMES),
             v_max_mps=POSITIVE,
             accel_max_mps2=POSITIVE,
@@ -191,6 +195,7 @@ def _recorded(name: str, start: tuple[float, float], goal: tuple[float, float]) 
         appear_clearance_m=1.0,
         appear_window_s=20.0,
         mirror_crossing=True,
+        lead_in_s=2.0,
         sensor_range_m=8.0,
         range_noise_sigma_m=0.02,
         v_max_mps=1.0,

@@ -77,7 +77,7 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
         RuntimeError: no such start time in ``_MAX_SAMPLING_ROUNDS`` draws.
     """
     sc = scenario
-    grid = replay_grid(sc.crowd, sc.dt_s)
+    grid = replay_grid(sc.crowd, sc.dt_s, sc.lead_in_s)
     mirrored = bool(sc.mirror_crossing and rng.random() < 0.5)
     start = np.asarray(sc.start_xy_m, dtype=float)
     goal = np.asarray(sc.goal_xy_m, dtype=float)
@@ -184,7 +184,7 @@ class CrowdWorld:
                 scenario.goal_box_y_m,
             )
         else:
-            self._grid = replay_grid(scenario.crowd, scenario.dt_s)
+            self._grid = replay_grid(scenario.crowd, scenario.dt_s, scenario.lead_in_s)
             self.crossing = draw_crossing(scenario, self._agent_rng)
 
         self.robot = RobotState(

@@ -65,7 +65,7 @@ def test_episodes_draw_start_times_and_directions_deterministically(name: str) -
     assert crossings == [episode_crossing(sc, seed) for seed in range(12)]
     assert len({c.start_step for c in crossings}) == 12
     assert {c.mirrored for c in crossings} == {True, False}
-    grid = replay_grid(name, sc.dt_s)
+    grid = replay_grid(name, sc.dt_s, sc.lead_in_s)
     for c in crossings:
         start = np.array(c.start_xy_m)
         goal = np.array(c.goal_xy_m)
@@ -85,7 +85,7 @@ def test_recorded_world_replays_people_and_checks_collisions_at_robot_plus_perso
     sc = get_scenario("eth")
     for seed in range(6):
         world = CrowdWorld(sc, seed)
-        grid = replay_grid("eth", sc.dt_s)
+        grid = replay_grid("eth", sc.dt_s, sc.lead_in_s)
         sampled = []
         while world.outcome == "running":
             ids, xy = grid.at(world.crossing.start_step + world.step_index)
@@ -116,3 +116,40 @@ def test_recorded_scan_sees_people_at_their_radius() -> None:
     assert scan.range_max_m == 8.0 and np.any(hits)
     # The nearest return is the nearest person's surface, 0.3 m before the centre (+- noise).
     assert np.min(scan.ranges_m[hits]) == pytest.approx(nearest_m - 0.3, abs=0.08)
+
+
+@pytest.mark.parametrize("name", SEQUENCES)
+def test_people_walk_in_for_the_lead_in_before_their_first_row(name: str) -> None:
+    rec = load_recording(name)
+    plain, walking = replay_grid(name, 0.1), replay_grid(name, 0.1, 2.0)
+    assert (walking.start_s, walking.n_steps) == (plain.start_s, plain.n_steps)
+    first_step, _ = plain.first_rows()
+    # A person who begins after the lead-in and whose first rows move.
+    ids = np.unique(rec.ped_id)
+    for person, k_first in zip(ids, first_step, strict=True):
+        rows = np.flatnonzero(rec.ped_id == person)
+        if k_first > 30 and len(rows) > 1 and np.ptp(rec.xy_m[rows[:2]], axis=0).any():
+            break
+    t, xy = rec.time_s[rows], rec.xy_m[rows]
+    velocity = (xy[1] - xy[0]) / (t[1] - t[0])
+    seen = []
+    for k in range(k_first - 25, k_first + 5):
+        tk = plain.start_s + 0.1 * k
+        for grid, lead_in in ((plain, 0.0), (walking, 2.0)):
+            present, pos = grid.at(k)
+            if tk < t[0] - lead_in - 1e-9:
+                assert person not in present
+                continue
+            assert person in present
+            expected = xy[0] + velocity * (tk - t[0]) if tk < t[0] else None
+            if expected is not None:
+                np.testing.assert_allclose(pos[present == person][0], expected, atol=1e-9)
+            seen.append((lead_in, k))
+    # Twenty steps earlier with the lead-in; the same from the first row on.
+    assert min(k for lead, k in seen if lead == 2.0) == k_first - 20
+    assert min(k for lead, k in seen if lead == 0.0) == k_first
+    for k in range(k_first, k_first + 5):
+        (ids_plain, xy_plain), (ids_walking, xy_walking) = plain.at(k), walking.at(k)
+        np.testing.assert_array_equal(xy_plain, xy_walking[np.isin(ids_walking, ids_plain)])
+    with pytest.raises(ValueError, match="lead_in_s"):
+        replay_grid(name, 0.1, -1.0)

@@ -26,6 +26,7 @@ sim:
       appear_clearance_m: 0.0
       appear_window_s: 0.0
       mirror_crossing: false
+      lead_in_s: 0.0
       sensor_range_m: 0.2
       range_noise_sigma_m: 0.01
       n_beams: 360
