@@ -5,14 +5,16 @@ The packaged copy (``data/ewap.npz``, see ``data/README.md``) has one row per pe
 interpolated linearly between their rows onto the control grid ``t0 + k dt`` and exists only
 between their first and last row (a gap in a person's rows is bridged by the same line).
 
-Walking in (``lead_in_s``). Annotation begins where the annotators first marked a person, which
-for most of them is not where they came from: in ETH 233 of 360 people, in Hotel 88 of 390,
-begin more than 2 m inside the area the sequence covers, some about 1 m from where the robot
-is. Replayed as they are, they materialise there, which no sensor could have seen coming. With
-``lead_in_s > 0`` every person instead walks in: for ``lead_in_s`` before their first row they
-are on the straight line of their first 0.4 s, at its speed (a person whose first rows do not
-move stands there). The grid still starts at the recording's first row, so that an episode's
-start step means the same time with and without a lead-in.
+Walking in (:class:`WalkIn`). Annotation begins where the annotators first marked a person,
+which for most of them is not where they came from: in ETH 233 of 360 people, in Hotel 88 of
+390, begin more than 2 m inside the area the sequence covers, some about 1 m from where the
+robot is. Replayed as they are, they materialise there, which no sensor could have seen coming.
+With a walk-in, a person who begins within ``clearance_m`` of the robot's crossing instead
+walks in: back along the straight line of their first 0.4 s, at its speed, from where that line
+is ``clearance_m`` from the crossing (at most ``max_s`` earlier). A person who begins farther
+away, or whose first rows do not move, appears as recorded. The crowd is the same whatever the
+robot does. The grid still starts at the recording's first row, so that an episode's start step
+means the same time with and without a walk-in.
 
 The whole sequence is resampled once per process onto a grid of step ``dt`` from its first row
 (:func:`replay_grid`); an episode starts at a grid index, so every position it sees is an exact
@@ -103,12 +105,56 @@ class ReplayGrid:
         return self.ped_id[lo:hi], self.xy_m[lo:hi]
 
 
+@dataclass(frozen=True)
+class WalkIn:
+    """People walk in toward the segment ``a_xy_m``-``b_xy_m`` (the crossing) instead of
+    appearing within ``clearance_m`` of it (see the module docstring).
+
+    Attributes:
+        a_xy_m, b_xy_m: the segment's ends, m.
+        clearance_m: distance from the segment at which a person starts walking in, m.
+        max_s: longest walk-in, s.
+    """
+
+    a_xy_m: tuple[float, float]
+    b_xy_m: tuple[float, float]
+    clearance_m: float
+    max_s: float
+
+    def __post_init__(self) -> None:
+        if not (self.clearance_m >= 0 and self.max_s >= 0):
+            raise ValueError(f"walk-in clearance_m and max_s must be >= 0, got {self}")
+
+    def duration_s(self, first_xy_m: FloatArray, velocity_mps: FloatArray, dt_s: float) -> float:
+        """How long before their first row a person at ``first_xy_m`` moving at
+        ``velocity_mps`` walks in (0: they appear as recorded), a multiple of ``dt_s``."""
+        if not np.any(velocity_mps):
+            return 0.0
+        back_s = dt_s * np.arange(int(np.floor(self.max_s / dt_s + 1e-9)) + 1)
+        distance = segment_distance(
+            first_xy_m - back_s[:, None] * velocity_mps, self.a_xy_m, self.b_xy_m
+        )
+        if distance[0] >= self.clearance_m:
+            return 0.0
+        far = np.flatnonzero(distance >= self.clearance_m)
+        return float(back_s[far[0]] if len(far) else back_s[-1])
+
+
+def segment_distance(
+    xy_m: FloatArray, a_xy_m: tuple[float, float], b_xy_m: tuple[float, float]
+) -> FloatArray:
+    """Distance of each point of ``xy_m`` (n, 2) from the segment ``a``-``b``, m."""
+    a, b = np.asarray(a_xy_m, float), np.asarray(b_xy_m, float)
+    length = float(np.hypot(*(b - a)))
+    along = (b - a) / length if length > 0 else np.zeros(2)
+    s = np.clip((xy_m - a) @ along, 0.0, length)
+    return np.hypot(*(xy_m - (a + s[:, None] * along)).T)
+
+
 @lru_cache(maxsize=8)
-def replay_grid(name: str, dt_s: float, lead_in_s: float = 0.0) -> ReplayGrid:
-    """The recording ``name`` resampled every ``dt_s`` (cached per process), every person
-    walking in for ``lead_in_s`` before their first row (see the module docstring)."""
-    if lead_in_s < 0:
-        raise ValueError(f"lead_in_s must be >= 0, got {lead_in_s}")
+def replay_grid(name: str, dt_s: float, walk_in: WalkIn | None = None) -> ReplayGrid:
+    """The recording ``name`` resampled every ``dt_s`` (cached per process), people walking in
+    as ``walk_in`` says (see the module docstring)."""
     rec = load_recording(name)
     start_s = float(rec.time_s.min())
     n_steps = int(np.floor((rec.time_s.max() - start_s) / dt_s + 1e-9)) + 1
@@ -116,10 +162,12 @@ def replay_grid(name: str, dt_s: float, lead_in_s: float = 0.0) -> ReplayGrid:
     bounds = np.flatnonzero(np.diff(rec.ped_id)) + 1
     for rows in np.split(np.arange(len(rec.ped_id)), bounds):
         t, xy = rec.time_s[rows], rec.xy_m[rows]
-        if lead_in_s > 0:
-            velocity = (xy[1] - xy[0]) / (t[1] - t[0]) if len(t) > 1 else np.zeros(2)
-            t = np.concatenate([[t[0] - lead_in_s], t])
-            xy = np.vstack([xy[0] - lead_in_s * velocity, xy])
+        if walk_in is not None and len(t) > 1:
+            velocity = (xy[1] - xy[0]) / (t[1] - t[0])
+            lead_s = walk_in.duration_s(xy[0], velocity, dt_s)
+            if lead_s > 0:
+                t = np.concatenate([[t[0] - lead_s], t])
+                xy = np.vstack([xy[0] - lead_s * velocity, xy])
         # Grid steps within [first row, last row]; the tolerance keeps an endpoint that is a
         # grid time up to rounding.
         k_lo = max(0, int(np.ceil((t[0] - start_s) / dt_s - 1e-9)))

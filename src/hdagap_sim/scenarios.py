@@ -92,14 +92,16 @@ class Scenario(GoalBox):
     # comes within spawn_clearance_start_m of the start during the first start_clear_s and no
     # person's recording begins within appear_clearance_m of the straight crossing during the
     # first appear_window_s (they would materialise next to the robot), and, with
-    # mirror_crossing, whether it runs from the goal to the start instead. Every person walks in
-    # for lead_in_s before their recording begins (hdagap_sim.recorded), so that no one
-    # materialises in mid-scene.
+    # mirror_crossing, whether it runs from the goal to the start instead. A person whose
+    # recording begins within walk_in_clearance_m of the crossing walks in from that distance
+    # instead (for at most walk_in_max_s; hdagap_sim.recorded.WalkIn), so that no one
+    # materialises next to the robot.
     start_clear_s: float = 0.0
     appear_clearance_m: float = 0.0
     appear_window_s: float = 0.0
     mirror_crossing: bool = False
-    lead_in_s: float = 0.0
+    walk_in_clearance_m: float = 0.0
+    walk_in_max_s: float = 0.0
     # Sensor
     sensor_range_m: float = 0.2
     range_noise_sigma_m: float = 0.01
@@ -135,7 +137,8 @@ class Scenario(GoalBox):
             start_clear_s=NON_NEGATIVE,
             appear_clearance_m=NON_NEGATIVE,
             appear_window_s=NON_NEGATIVE,
-            lead_in_s=NON_NEGATIVE,
+            walk_in_clearance_m=NON_NEGATIVE,
+            walk_in_max_s=NON_NEGATIVE,
             stack_profile=one_of(*STACK_PROFILE_NAMES),
             v_max_mps=POSITIVE,
             accel_max_mps2=POSITIVE,
@@ -195,7 +198,8 @@ def _recorded(name: str, start: tuple[float, float], goal: tuple[float, float]) 
         appear_clearance_m=1.0,
         appear_window_s=20.0,
         mirror_crossing=True,
-        lead_in_s=2.0,
+        walk_in_clearance_m=5.0,
+        walk_in_max_s=10.0,
         sensor_range_m=8.0,
         range_noise_sigma_m=0.02,
         v_max_mps=1.0,

@@ -33,7 +33,7 @@ from hdagap_msgs_py.types import (
     VelocityCommand,
 )
 from hdagap_sim.lidar import cast_scan
-from hdagap_sim.recorded import ReplayGrid, replay_grid
+from hdagap_sim.recorded import ReplayGrid, WalkIn, replay_grid, segment_distance
 from hdagap_sim.scenarios import GoalBox, Scenario
 
 Outcome = Literal["running", "success", "collision", "timeout"]
@@ -77,7 +77,7 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
         RuntimeError: no such start time in ``_MAX_SAMPLING_ROUNDS`` draws.
     """
     sc = scenario
-    grid = replay_grid(sc.crowd, sc.dt_s, sc.lead_in_s)
+    grid = replay_grid(sc.crowd, sc.dt_s, walk_in_of(sc))
     mirrored = bool(sc.mirror_crossing and rng.random() < 0.5)
     start = np.asarray(sc.start_xy_m, dtype=float)
     goal = np.asarray(sc.goal_xy_m, dtype=float)
@@ -108,6 +108,18 @@ def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
     raise RuntimeError(f"no start time of {sc.crowd!r} keeps the start {start} clear")
 
 
+def walk_in_of(scenario: Scenario) -> WalkIn | None:
+    """The walk-in of a recorded crowd's people: toward the straight crossing (either way)."""
+    if scenario.walk_in_clearance_m <= 0 or scenario.walk_in_max_s <= 0:
+        return None
+    return WalkIn(
+        scenario.start_xy_m,
+        scenario.goal_xy_m,
+        scenario.walk_in_clearance_m,
+        scenario.walk_in_max_s,
+    )
+
+
 def _appearances_near(
     grid: ReplayGrid, start: FloatArray, goal: FloatArray, clearance_m: float
 ) -> npt.NDArray[np.int64]:
@@ -115,10 +127,7 @@ def _appearances_near(
     if clearance_m <= 0:
         return np.zeros(0, dtype=np.int64)
     steps, xy = grid.first_rows()
-    length = float(np.hypot(*(goal - start)))
-    along = (goal - start) / length
-    s = np.clip((xy - start) @ along, 0.0, length)
-    off = np.hypot(*(xy - (start + s[:, None] * along)).T)
+    off = segment_distance(xy, (start[0], start[1]), (goal[0], goal[1]))
     return steps[off < clearance_m]
 
 
@@ -184,7 +193,7 @@ class CrowdWorld:
                 scenario.goal_box_y_m,
             )
         else:
-            self._grid = replay_grid(scenario.crowd, scenario.dt_s, scenario.lead_in_s)
+            self._grid = replay_grid(scenario.crowd, scenario.dt_s, walk_in_of(scenario))
             self.crossing = draw_crossing(scenario, self._agent_rng)
 
         self.robot = RobotState(

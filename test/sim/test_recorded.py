@@ -9,9 +9,16 @@ import numpy as np
 import pytest
 
 from hdagap_msgs_py.types import STOP
-from hdagap_sim.recorded import ROW_PERIOD_S, SEQUENCES, load_recording, replay_grid
+from hdagap_sim.recorded import (
+    ROW_PERIOD_S,
+    SEQUENCES,
+    WalkIn,
+    load_recording,
+    replay_grid,
+    segment_distance,
+)
 from hdagap_sim.scenarios import get_scenario
-from hdagap_sim.world import CrowdWorld, episode_crossing
+from hdagap_sim.world import CrowdWorld, episode_crossing, walk_in_of
 
 
 def _readme_counts() -> dict[str, tuple[int, int]]:
@@ -65,7 +72,7 @@ def test_episodes_draw_start_times_and_directions_deterministically(name: str) -
     assert crossings == [episode_crossing(sc, seed) for seed in range(12)]
     assert len({c.start_step for c in crossings}) == 12
     assert {c.mirrored for c in crossings} == {True, False}
-    grid = replay_grid(name, sc.dt_s, sc.lead_in_s)
+    grid = replay_grid(name, sc.dt_s, walk_in_of(sc))
     for c in crossings:
         start = np.array(c.start_xy_m)
         goal = np.array(c.goal_xy_m)
@@ -85,7 +92,7 @@ def test_recorded_world_replays_people_and_checks_collisions_at_robot_plus_perso
     sc = get_scenario("eth")
     for seed in range(6):
         world = CrowdWorld(sc, seed)
-        grid = replay_grid("eth", sc.dt_s, sc.lead_in_s)
+        grid = replay_grid("eth", sc.dt_s, walk_in_of(sc))
         sampled = []
         while world.outcome == "running":
             ids, xy = grid.at(world.crossing.start_step + world.step_index)
@@ -119,37 +126,46 @@ def test_recorded_scan_sees_people_at_their_radius() -> None:
 
 
 @pytest.mark.parametrize("name", SEQUENCES)
-def test_people_walk_in_for_the_lead_in_before_their_first_row(name: str) -> None:
+def test_people_who_begin_near_the_crossing_walk_in_from_afar(name: str) -> None:
+    sc = get_scenario(name)
+    walk_in = walk_in_of(sc)
+    assert walk_in is not None and walk_in.clearance_m == 5.0
     rec = load_recording(name)
-    plain, walking = replay_grid(name, 0.1), replay_grid(name, 0.1, 2.0)
+    plain, walking = replay_grid(name, sc.dt_s), replay_grid(name, sc.dt_s, walk_in)
     assert (walking.start_s, walking.n_steps) == (plain.start_s, plain.n_steps)
-    first_step, _ = plain.first_rows()
-    # A person who begins after the lead-in and whose first rows move.
-    ids = np.unique(rec.ped_id)
-    for person, k_first in zip(ids, first_step, strict=True):
+    first_step, first_xy = plain.first_rows()
+    near = segment_distance(first_xy, sc.start_xy_m, sc.goal_xy_m) < walk_in.clearance_m
+    checked = {"walk in": 0, "as recorded": 0}
+    for person, k_first, is_near in zip(np.unique(rec.ped_id), first_step, near, strict=True):
         rows = np.flatnonzero(rec.ped_id == person)
-        if k_first > 30 and len(rows) > 1 and np.ptp(rec.xy_m[rows[:2]], axis=0).any():
-            break
-    t, xy = rec.time_s[rows], rec.xy_m[rows]
-    velocity = (xy[1] - xy[0]) / (t[1] - t[0])
-    seen = []
-    for k in range(k_first - 25, k_first + 5):
-        tk = plain.start_s + 0.1 * k
-        for grid, lead_in in ((plain, 0.0), (walking, 2.0)):
-            present, pos = grid.at(k)
-            if tk < t[0] - lead_in - 1e-9:
-                assert person not in present
-                continue
-            assert person in present
-            expected = xy[0] + velocity * (tk - t[0]) if tk < t[0] else None
-            if expected is not None:
-                np.testing.assert_allclose(pos[present == person][0], expected, atol=1e-9)
-            seen.append((lead_in, k))
-    # Twenty steps earlier with the lead-in; the same from the first row on.
-    assert min(k for lead, k in seen if lead == 2.0) == k_first - 20
-    assert min(k for lead, k in seen if lead == 0.0) == k_first
-    for k in range(k_first, k_first + 5):
+        t, xy = rec.time_s[rows], rec.xy_m[rows]
+        moves = len(rows) > 1 and bool(np.any(xy[1] != xy[0]))
+        if k_first < 110 or checked["walk in" if is_near and moves else "as recorded"] >= 5:
+            continue
+        steps = [k for k in range(k_first - 105, k_first + 3) if person in walking.at(k)[0]]
+        assert steps == list(range(steps[0], k_first + 3))  # present from the walk-in on
+        if not (is_near and moves):
+            assert steps[0] == k_first
+            checked["as recorded"] += 1
+            continue
+        velocity = (xy[1] - xy[0]) / (t[1] - t[0])
+        for k in steps:
+            ids, pos = walking.at(k)
+            tk = walking.start_s + k * sc.dt_s
+            if tk < t[0]:  # on the line of the first 0.4 s, at its speed
+                expected = xy[0] + velocity * (tk - t[0])
+                np.testing.assert_allclose(pos[ids == person][0], expected, atol=1e-9)
+        start_xy = walking.at(steps[0])[1][walking.at(steps[0])[0] == person]
+        lead_s = (k_first - steps[0]) * sc.dt_s
+        # From the clearance (the first such grid time back), or the longest walk-in.
+        assert 0 < lead_s <= walk_in.max_s + 1e-9
+        distance = segment_distance(start_xy, sc.start_xy_m, sc.goal_xy_m)[0]
+        assert distance >= walk_in.clearance_m - 0.05 or lead_s == pytest.approx(walk_in.max_s)
+        checked["walk in"] += 1
+    assert checked == {"walk in": 5, "as recorded": 5}
+    # From the first row on, everyone is where the plain replay has them.
+    for k in range(first_step.max() - 3, first_step.max() + 3):
         (ids_plain, xy_plain), (ids_walking, xy_walking) = plain.at(k), walking.at(k)
         np.testing.assert_array_equal(xy_plain, xy_walking[np.isin(ids_walking, ids_plain)])
-    with pytest.raises(ValueError, match="lead_in_s"):
-        replay_grid(name, 0.1, -1.0)
+    with pytest.raises(ValueError, match="walk-in"):
+        WalkIn((0.0, 0.0), (1.0, 0.0), -1.0, 5.0)

@@ -26,7 +26,8 @@ sim:
       appear_clearance_m: 0.0
       appear_window_s: 0.0
       mirror_crossing: false
-      lead_in_s: 0.0
+      walk_in_clearance_m: 0.0
+      walk_in_max_s: 0.0
       sensor_range_m: 0.2
       range_noise_sigma_m: 0.01
       n_beams: 360
