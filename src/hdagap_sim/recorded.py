@@ -134,8 +134,7 @@ class WalkIn:
         distance = segment_distance(
             first_xy_m - back_s[:, None] * velocity_mps, self.a_xy_m, self.b_xy_m
         )
-        if distance[0] >= self.clearance_m:
-            return 0.0
+        # The first time back at which the person is far enough (0: they already are).
         far = np.flatnonzero(distance >= self.clearance_m)
         return float(back_s[far[0]] if len(far) else back_s[-1])
 

@@ -94,8 +94,8 @@ class Scenario(GoalBox):
     # first appear_window_s (they would materialise next to the robot), and, with
     # mirror_crossing, whether it runs from the goal to the start instead. A person whose
     # recording begins within walk_in_clearance_m of the crossing walks in from that distance
-    # instead (for at most walk_in_max_s; hdagap_sim.recorded.WalkIn), so that no one
-    # materialises next to the robot.
+    # instead (for at most walk_in_max_s; hdagap_sim.recorded.WalkIn), so that people do not
+    # materialise next to the crossing.
     start_clear_s: float = 0.0
     appear_clearance_m: float = 0.0
     appear_window_s: float = 0.0
