@@ -17,6 +17,7 @@ time.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -129,11 +130,13 @@ class SafetyController:
         agents_xy = np.column_stack([tracks["x"], tracks["y"]])
         agents_vel = np.column_stack([tracks["vx"], tracks["vy"]])
         escape = self.ssa.params.escape
+        # Asked at most once per step: when it starts an escape, it also decides whether to go on.
+        plan_unsafe = functools.cache(
+            lambda: self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s)
+        )
         if not self._escaping:
             u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
-            self._escaping = escape.enabled and (
-                info.infeasible or self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s)
-            )
+            self._escaping = escape.enabled and (info.infeasible or plan_unsafe())
         if self._escaping:
             self.counters.incr("escape")
             u_escape = self._escape_reference(state, plan, agents_xy, agents_vel, t_s, dt_s)
@@ -145,9 +148,7 @@ class SafetyController:
                 u = u_escape
             # Keep escaping until no safety index is active, or the plan would turn the robot
             # straight back into the trap it just left.
-            self._escaping = info.n_active > 0 or self._plan_unsafe(
-                state, plan, agents_xy, agents_vel, t_s
-            )
+            self._escaping = info.n_active > 0 or plan_unsafe()
         if not self._escaping:
             self._escape_heading = None
         if info.modified:
