@@ -206,6 +206,33 @@ def _failure_summary(report: dict[str, Any]) -> str:
     return ", ".join(parts) or "none"
 
 
+def machine_description() -> dict[str, Any]:
+    """What the outcomes can depend on besides the command line: the same command gives the same
+    outcomes on one machine, but numpy picks its SIMD kernels (e.g. AVX2 or AVX-512) for the CPU
+    at run time, and their last-bit differences grow in the closed loop into other trajectories.
+    """
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "processor": _processor_name(),
+        "cpus": os.cpu_count(),
+        "numpy": np.__version__,
+        "numpy_simd": [f for f in __cpu_dispatch__ if __cpu_features__.get(f)],
+    }
+
+
+def _processor_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def build_report(
     scenario: Scenario,
     reports: dict[str, dict[str, Any]],
@@ -218,11 +245,7 @@ def build_report(
         "scenario_params": {k: v for k, v in scenario.__dict__.items()},
         "seed": seed,
         "command": " ".join(command),
-        "machine": {
-            "python": sys.version.split()[0],
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-        },
+        "machine": machine_description(),
     }
     if len(reports) == 1:
         (mode, report), = reports.items()

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 
 from hdagap_bringup.cli import main
@@ -45,6 +49,25 @@ def test_report_has_the_documented_fields(reports):
     assert [e["index"] for e in r["per_episode"]] == [0, 1, 2]
     if r["success_rate"] > 0:
         assert r["mean_steps_success"] > 0
+
+
+def test_report_names_the_simd_kernels_numpy_runs_with(reports):
+    # Outcomes are the same for the same command on one CPU, not across CPUs whose numpy kernels
+    # differ: the report says which kernels ran, as this process sees them.
+    machine = reports[0]["machine"]
+    assert machine["numpy"] == np.__version__ and machine["cpus"] >= 1
+    found = machine["numpy_simd"]
+    if not found:
+        pytest.skip("this CPU runs numpy's baseline kernels only")
+    probe = "import json; from hdagap_bringup.bench import machine_description as m; "
+    out = subprocess.run(
+        [sys.executable, "-c", probe + "print(json.dumps(m()['numpy_simd']))"],
+        env={**os.environ, "NPY_DISABLE_CPU_FEATURES": found[-1]},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert json.loads(out.stdout) == found[:-1]
 
 
 def test_same_seed_same_outcomes_whatever_the_workers(reports):
