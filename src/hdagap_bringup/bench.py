@@ -1,9 +1,10 @@
 """In-process benchmark: many lockstep episodes per mode, aggregated like the paper's tables.
 
 Episode ``i`` of a run seeded ``s`` uses :func:`~hdagap_bringup.episode.episode_seed` ``(s, i)``,
-and planning latency is modelled in control steps, so the outcomes depend on the command line
-only, never on ``--workers`` or machine load. Compute times are measured, and are the only
-numbers that vary between runs.
+and planning latency is modelled in control steps, so on one machine the outcomes depend on the
+command line only, never on ``--workers`` or machine load (across CPUs, see
+:func:`machine_description`). Compute times are measured, and are the only numbers that vary
+between runs.
 
 Policies: hdagap's ablations (:data:`~hdagap_planner.planner.MODES`: ``sgap`` — the static-gap
 planner — ``dagap``, ``dagap_cfs``, ``full``) and the peers (:data:`~hdagap_bringup.peers.PEERS`:
