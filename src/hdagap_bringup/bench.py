@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from hdagap_bringup.compare import OUTCOMES, outcome_intervals
 from hdagap_bringup.episode import episode_seed, run_episode
 from hdagap_bringup.failures import FAILURE_MODES
 from hdagap_bringup.peers import PEERS, PeerParams
@@ -34,7 +35,6 @@ from hdagap_bringup.stack import TIMED_MODULES, StackParams
 from hdagap_planner.planner import MODES
 from hdagap_sim.scenarios import Scenario
 
-OUTCOMES = ("success", "collision", "timeout")
 POLICIES = (*MODES, *PEERS)
 """Every policy the benchmark runs: hdagap's ablations, then the peers."""
 MODE_SETS = {"all": POLICIES, "ablations": MODES}
@@ -89,6 +89,7 @@ def aggregate(episodes: list[dict[str, Any]], timings: dict[str, list[float]]) -
     report: dict[str, Any] = {"episodes": n}
     for o in OUTCOMES:
         report[f"{o}_rate"] = outcomes.count(o) / n if n else 0.0
+    report.update(outcome_intervals(outcomes))
     report["mean_steps_success"] = float(np.mean(success_steps)) if success_steps else None
     report["mean_time_to_goal_s"] = float(np.mean(success_times)) if success_times else None
     report["min_separation"] = float(np.median(clearances)) if clearances else None
@@ -171,7 +172,7 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
     lines = [
         f"Scenario `{scenario.name}` ({crowd}, {scenario.robot_model} robot{fov})",
         "",
-        "| mode | episodes | success | collision | timeout | mean steps (success) "
+        "| mode | episodes | success (95 % CI) | collision | timeout | mean steps (success) "
         "| min separation (median) | plan_total ms (median / p99) | ssa ms (median) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -186,7 +187,8 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
             plan_s = f"{orca['median']:.2f} / {orca['p99']:.2f} (orca)"
         ssa_s = f"{ssa['median']:.3f}" if ssa["median"] is not None else "-"
         lines.append(
-            f"| {mode} | {r['episodes']} | {_pct(r['success_rate'])} | {_pct(r['collision_rate'])} "
+            f"| {mode} | {r['episodes']} | {_pct(r['success_rate'])}{_interval(r)} "
+            f"| {_pct(r['collision_rate'])} "
             f"| {_pct(r['timeout_rate'])} | {steps} | {sep} | {plan_s} | {ssa_s} |"
         )
     failures = [
@@ -195,6 +197,11 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
     if any(not f.endswith(": none") for f in failures):
         lines += ["", "Failure modes (see `hdagap_bringup.failures`): " + "; ".join(failures)]
     return "\n".join(lines)
+
+
+def _interval(report: dict[str, Any]) -> str:
+    ci = report.get("success_ci95")
+    return f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if ci else ""
 
 
 def _failure_summary(report: dict[str, Any]) -> str:

@@ -34,11 +34,11 @@ from hdagap_bringup.bench import (
     POLICIES,
     aggregate,
     build_report,
-    default_params,
     markdown_table,
     run_benchmark,
     write_json,
 )
+from hdagap_bringup.compare import compare_reports, format_comparison, load_side
 from hdagap_bringup.graph import (
     DEFAULT_SCENARIO,
     NODES,
@@ -363,9 +363,40 @@ def build_parser() -> argparse.ArgumentParser:
     recover.add_argument("recording", type=Path, help="the MCAP, closed or not")
     recover.add_argument("-o", "--output", type=Path, required=True, help="the MCAP to write")
 
+    compare = sub.add_parser(
+        "compare",
+        help="pair two sets of bench JSON reports episode by episode: intervals and an exact test",
+    )
+    compare.add_argument(
+        "--before", type=Path, nargs="+", required=True, metavar="JSON", help="the baseline"
+    )
+    compare.add_argument(
+        "--after", type=Path, nargs="+", required=True, metavar="JSON", help="the change"
+    )
+    compare.add_argument(
+        "--before-mode", help="the policy to take from --before reports holding several"
+    )
+    compare.add_argument("--after-mode", help="the policy to take from --after reports")
+    compare.add_argument("--json", type=Path, help="also write the comparison here")
+
     episode = sub.add_parser("episode", help="one in-process episode (no processes, no DDS)")
     _add_scenario_args(episode)
     episode.add_argument("--mode", default="full", choices=POLICIES)
+    episode.add_argument(
+        "--index",
+        type=int,
+        metavar="I",
+        help="run episode I of `bench --seed SEED` (the same episode seed); without it --seed "
+        "is the episode's own seed",
+    )
+    episode.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="ROS 2 parameter file over the stack's defaults, as for bench; repeatable",
+    )
 
     plot = sub.add_parser("plot", help="picture of a recorded run, or of bench JSON reports")
     plot.add_argument("inputs", type=Path, nargs="+", help="one RUN.mcap, or bench JSON reports")
@@ -901,11 +932,21 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
-    from hdagap_bringup.episode import run_episode
+    from hdagap_bringup.episode import episode_seed, run_episode
 
-    result = run_episode(scenario, args.seed, default_params(scenario, args.mode))
+    name = f"seed {args.seed}"
+    seed = args.seed
+    if args.index is not None:
+        if args.index < 0:
+            raise ParameterError("bringup", "--index", f"must be >= 0, got {args.index}")
+        name, seed = (
+            f"bench --seed {args.seed} episode {args.index}",
+            episode_seed(args.seed, args.index),
+        )
+    result = run_episode(scenario, seed, bench_policy_params(scenario, args.mode, args.params))
+    mode = f" ({result.failure_mode})" if result.failure_mode else ""
     print(
-        f"{scenario.name} seed {args.seed}: {result.outcome} after {result.steps} steps "
+        f"{scenario.name} {name}: {result.outcome}{mode} after {result.steps} steps "
         f"({result.time_s:.1f} s sim), min clearance {result.min_clearance_m:.4f} m"
     )
     return 0 if result.outcome == "success" else 1
@@ -935,6 +976,20 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    try:
+        result = compare_reports(
+            load_side(args.before, args.before_mode), load_side(args.after, args.after_mode)
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if args.json:
+        write_json(args.json, result)
+    print(format_comparison(result))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -952,6 +1007,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_plot(args)
         if args.command == "recover":
             return _cmd_recover(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
         scenario = _scenario_from(args)
         if args.command == "bench":
             return _cmd_bench(args, scenario, argv)

@@ -47,6 +47,9 @@ def test_report_has_the_documented_fields(reports):
     assert isinstance(r["min_separation"], float)
     assert r["counters"]["plans"] > 0
     assert [e["index"] for e in r["per_episode"]] == [0, 1, 2]
+    for outcome in ("success", "collision", "timeout"):
+        low, high = r[f"{outcome}_ci95"]
+        assert 0 <= low <= r[f"{outcome}_rate"] <= high <= 1 and high - low > 0.2  # 3 episodes
     if r["success_rate"] > 0:
         assert r["mean_steps_success"] > 0
 
@@ -136,3 +139,15 @@ def test_real_crowd_bench_runs_the_human_profile_with_fov(tmp_path):
     assert params["n_beams"] == 181 and params["fov_rad"] == pytest.approx(3.14159265)
     assert r["counters"]["plans"] > 0 and r["counters"]["tracker_tracker.confirmations"] > 0
     assert [e["outcome"] for e in r["per_episode"]] != [] and r["episodes"] == 2
+
+
+def test_episode_index_replays_that_bench_episode(reports, capsys):
+    r, _ = reports
+    bench_args = [a for a in ARGS[1:] if a not in ("--episodes", "3", "--no-progress")]
+    code = main(["episode", *bench_args, "--index", "2"])
+    e = r["per_episode"][2]
+    printed = capsys.readouterr().out
+    assert f"bench --seed 7 episode 2: {e['outcome']}" in printed
+    assert f"after {e['steps']} steps" in printed
+    assert code == (0 if e["outcome"] == "success" else 1)
+    assert main(["episode", *bench_args, "--index", "-1"]) == 2

@@ -1,0 +1,250 @@
+"""How sure a benchmark's rates are, and whether a change moved them: intervals and paired tests.
+
+A rate from 100 episodes is uncertain by several points (95 successes: 89-98 % at 95 %
+confidence), and a change to the stack moves many episodes both ways (trajectories diverge), so
+two reports can differ by a few episodes by chance alone. Two tools answer that:
+
+* :func:`rate_interval`: the Wilson score interval of a rate (``*_ci95`` in every report);
+* :func:`compare_reports`: two sets of reports on the *same* episodes (scenario and episode
+  seeds), paired episode by episode. It counts the episodes whose outcome changed and runs the
+  exact McNemar test on them: under "the change does nothing", an episode that changed is as
+  likely to have got better as worse, so the number that got better is Binomial(changed, 1/2).
+  Pairing is what makes it sharp: the episodes both sides succeed or fail in carry no
+  information about the difference and do not dilute it.
+
+Pure (scipy), no ROS.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from scipy.stats import binomtest
+
+OUTCOMES = ("success", "collision", "timeout")
+CONFIDENCE = 0.95
+
+
+def rate_interval(count: int, n: int, confidence: float = CONFIDENCE) -> list[float] | None:
+    """Wilson score interval ``[low, high]`` of the rate ``count / n``; ``None`` for ``n == 0``."""
+    if n == 0:
+        return None
+    if not 0 <= count <= n:
+        raise ValueError(f"count {count} outside 0..{n}")
+    ci = binomtest(count, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return [round(float(ci.low), 4), round(float(ci.high), 4)]
+
+
+def outcome_intervals(outcomes: Sequence[str]) -> dict[str, list[float] | None]:
+    """``{"success_ci95": [lo, hi], ...}`` for a mode's episode outcomes."""
+    n = len(outcomes)
+    return {f"{o}_ci95": rate_interval(list(outcomes).count(o), n) for o in OUTCOMES}
+
+
+def mcnemar_p(gained: int, lost: int) -> float:
+    """Two-sided exact McNemar p-value: ``gained`` vs ``lost`` among the discordant pairs."""
+    changed = gained + lost
+    return 1.0 if changed == 0 else float(binomtest(gained, changed, 0.5).pvalue)
+
+
+@dataclass(frozen=True)
+class Side:
+    """One side of a comparison: the episodes of one policy over one or more reports."""
+
+    label: str
+    scenario: str
+    episodes: dict[tuple[str, int], dict[str, Any]]
+    """Keyed by (scenario, episode seed); every per-episode record of the reports."""
+    report_seeds: tuple[int, ...]
+    machines: tuple[str, ...]
+    scenario_params: dict[str, Any]
+
+
+def _mode_report(document: dict[str, Any], mode: str | None, path: Path) -> tuple[str, dict]:
+    if "modes" in document:
+        modes = document["modes"]
+        if mode is None:
+            raise ValueError(f"{path} holds modes {', '.join(modes)}: choose one (--*-mode)")
+        if mode not in modes:
+            raise ValueError(f"{path} has no mode {mode!r} (it has {', '.join(modes)})")
+        return mode, modes[mode]
+    if "per_episode" not in document:
+        raise ValueError(f"{path} is not a benchmark report (no per_episode)")
+    if mode is not None and document.get("mode") != mode:
+        raise ValueError(f"{path} is mode {document.get('mode')!r}, not {mode!r}")
+    return document.get("mode", "?"), document
+
+
+def _machine(document: dict[str, Any]) -> str:
+    m = document.get("machine") or {}
+    simd = ",".join(m.get("numpy_simd") or []) or "?"
+    return f"{m.get('processor', '?')} (numpy {m.get('numpy', '?')}, SIMD {simd})"
+
+
+def load_side(paths: Sequence[Path], mode: str | None = None) -> Side:
+    """Read benchmark JSON reports into one :class:`Side`.
+
+    Raises:
+        ValueError: an unreadable or non-benchmark file, a missing or ambiguous mode, reports of
+            different scenarios or policies, or an episode in two of them.
+    """
+    if not paths:
+        raise ValueError("no reports given")
+    episodes: dict[tuple[str, int], dict[str, Any]] = {}
+    scenarios, modes, seeds, machines = set(), set(), [], []
+    params: dict[str, Any] = {}
+    for path in paths:
+        try:
+            document = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read {path}: {exc}") from None
+        name, report = _mode_report(document, mode, Path(path))
+        scenario = document.get("scenario", "?")
+        scenarios.add(scenario)
+        modes.add(name)
+        seeds.append(document.get("seed"))
+        machines.append(_machine(document))
+        params = document.get("scenario_params", {})
+        for e in report["per_episode"]:
+            key = (scenario, int(e["seed"]))
+            if key in episodes:
+                raise ValueError(f"{path}: episode seed {key[1]} of {scenario} is in two reports")
+            episodes[key] = {**e, "report": str(path), "report_seed": document.get("seed")}
+    if len(scenarios) > 1 or len(modes) > 1:
+        raise ValueError(
+            f"one side must be one scenario and policy, got scenarios {sorted(scenarios)} and "
+            f"modes {sorted(modes)}"
+        )
+    return Side(
+        label=modes.pop(),
+        scenario=scenarios.pop(),
+        episodes=episodes,
+        report_seeds=tuple(seeds),
+        machines=tuple(dict.fromkeys(machines)),
+        scenario_params=params,
+    )
+
+
+def _order(e: dict[str, Any]) -> tuple[int, int]:
+    return (-1 if e["report_seed"] is None else e["report_seed"], e["index"])
+
+
+def _episode_name(e: dict[str, Any]) -> str:
+    return f"{e['report_seed']}#{e['index']}"
+
+
+def compare_reports(before: Side, after: Side) -> dict[str, Any]:
+    """Pair two sides episode by episode and test whether the outcomes moved.
+
+    Returns a JSON-ready dict: ``episodes``, per side its rates with ``*_ci95``, ``transitions``
+    (``{before_outcome: {after_outcome: count}}``), and per outcome ``gained`` / ``lost`` (the
+    episodes that became / stopped being that outcome, as ``"reportseed#index"``) with the exact
+    McNemar ``p_value``, plus ``notes`` on anything that weakens the pairing.
+
+    Raises:
+        ValueError: the sides are not the same episodes (different scenarios, or an episode on
+            one side only).
+    """
+    if before.scenario != after.scenario:
+        raise ValueError(f"not paired: scenario {before.scenario} against {after.scenario}")
+    only_before = sorted(set(before.episodes) - set(after.episodes))
+    only_after = sorted(set(after.episodes) - set(before.episodes))
+    if only_before or only_after:
+        raise ValueError(
+            "not paired: episodes on one side only "
+            f"({len(only_before)} before only, {len(only_after)} after only; "
+            "run both with the same --scenario, --seed and --episodes)"
+        )
+    pairs = [
+        (before.episodes[key]["outcome"], after.episodes[key]["outcome"], before.episodes[key])
+        for key in sorted(before.episodes, key=lambda k: _order(before.episodes[k]))
+    ]
+    n = len(pairs)
+    transitions = {o: {p: 0 for p in OUTCOMES} for o in OUTCOMES}
+    for b, a, _ in pairs:
+        transitions[b][a] += 1
+    result: dict[str, Any] = {
+        "scenario": before.scenario,
+        "episodes": n,
+        "report_seeds": sorted({s for s in before.report_seeds if s is not None}),
+        "before": _side_summary(before, [b for b, _, _ in pairs]),
+        "after": _side_summary(after, [a for _, a, _ in pairs]),
+        "transitions": transitions,
+        "tests": {},
+        "notes": _notes(before, after),
+    }
+    for outcome in OUTCOMES:
+        gained = [_episode_name(e) for b, a, e in pairs if a == outcome and b != outcome]
+        lost = [_episode_name(e) for b, a, e in pairs if b == outcome and a != outcome]
+        result["tests"][outcome] = {
+            "gained": gained,
+            "lost": lost,
+            "net": len(gained) - len(lost),
+            "p_value": round(mcnemar_p(len(gained), len(lost)), 4),
+        }
+    return result
+
+
+def _side_summary(side: Side, outcomes: list[str]) -> dict[str, Any]:
+    n = len(outcomes)
+    summary: dict[str, Any] = {"policy": side.label, "machines": list(side.machines)}
+    for o in OUTCOMES:
+        summary[f"{o}_rate"] = outcomes.count(o) / n if n else 0.0
+    summary.update(outcome_intervals(outcomes))
+    return summary
+
+
+def _notes(before: Side, after: Side) -> list[str]:
+    notes = []
+    if set(before.machines) != set(after.machines) or len(before.machines) > 1:
+        notes.append(
+            "the reports come from different machines, and outcomes depend on the CPU's SIMD "
+            "kernels: the difference mixes the change with the machines"
+        )
+    changed = sorted(
+        k
+        for k in set(before.scenario_params) | set(after.scenario_params)
+        if before.scenario_params.get(k) != after.scenario_params.get(k)
+    )
+    if changed:
+        notes.append(f"scenario parameters differ: {', '.join(changed)}")
+    return notes
+
+
+def _rate(rate: float, ci: list[float] | None) -> str:
+    interval = f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else ""
+    return f"{100 * rate:.1f} %{interval}"
+
+
+def format_comparison(result: dict[str, Any]) -> str:
+    """The comparison as Markdown: rates with intervals, changes and p-values, changed episodes."""
+    b, a = result["before"], result["after"]
+    seeds = ", ".join(str(s) for s in result["report_seeds"]) or "?"
+    lines = [
+        f"Paired comparison on `{result['scenario']}`: {result['episodes']} episodes "
+        f"(--seed {seeds}), before `{b['policy']}`, after `{a['policy']}`",
+        "",
+        "| outcome | before (95 % CI) | after (95 % CI) | gained | lost | p (exact McNemar) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for o in OUTCOMES:
+        t = result["tests"][o]
+        lines.append(
+            f"| {o} | {_rate(b[f'{o}_rate'], b[f'{o}_ci95'])} "
+            f"| {_rate(a[f'{o}_rate'], a[f'{o}_ci95'])} | {len(t['gained'])} | {len(t['lost'])} "
+            f"| {t['p_value']:.3g} |"
+        )
+    s = result["tests"]["success"]
+    lines += [
+        "",
+        f"Became successes: {', '.join(s['gained']) or 'none'}.",
+        f"Stopped succeeding: {', '.join(s['lost']) or 'none'}.",
+        "(Episodes as `seed#index`. p: how likely a split of the changed episodes at least this "
+        "uneven is if the change did nothing.)",
+    ]
+    lines += [f"Note: {n}." for n in result["notes"]]
+    return "\n".join(lines)

@@ -1,0 +1,139 @@
+"""Rate intervals and the paired comparison of benchmark reports (``hdagap_bringup.compare``)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from hdagap_bringup.cli import main
+from hdagap_bringup.compare import compare_reports, load_side, mcnemar_p, rate_interval
+
+Z95 = 1.959963984540054
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """The Wilson score interval from its formula (Wilson 1927)."""
+    p = k / n
+    centre = (p + Z95**2 / (2 * n)) / (1 + Z95**2 / n)
+    half = Z95 / (1 + Z95**2 / n) * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n**2))
+    return centre - half, centre + half
+
+
+@pytest.mark.parametrize(("k", "n"), [(95, 100), (63, 100), (1, 100), (381, 400), (2, 3)])
+def test_rate_interval_is_the_wilson_interval(k, n):
+    low, high = rate_interval(k, n)
+    assert (low, high) == pytest.approx(wilson(k, n), abs=1e-4)
+    assert low < k / n < high
+
+
+def test_rate_interval_edges_and_bad_input():
+    assert rate_interval(0, 0) is None
+    low, high = rate_interval(0, 100)
+    assert low == 0 and 0.03 < high < 0.04  # no failures in 100 still allows up to 3.7 %
+    assert rate_interval(100, 100)[1] == 1
+    with pytest.raises(ValueError, match="outside"):
+        rate_interval(5, 4)
+
+
+def test_mcnemar_is_the_exact_sign_test_of_the_changed_episodes():
+    assert mcnemar_p(0, 0) == 1.0
+    assert mcnemar_p(10, 0) == pytest.approx(2 * 0.5**10)
+    assert mcnemar_p(3, 7) == pytest.approx(mcnemar_p(7, 3))
+    assert mcnemar_p(6, 5) == 1.0
+    # 22 gained against 16 lost is well within chance; 30 against 8 is not.
+    assert mcnemar_p(22, 16) > 0.4 and mcnemar_p(30, 8) < 0.001
+
+
+def _report(path, outcomes, *, seed=0, scenario="eth", mode="full", simd=("X86_V3",)):
+    per_episode = [
+        {"index": i, "seed": 1000 * seed + i, "outcome": o, "steps": 10, "failure_mode": None}
+        for i, o in enumerate(outcomes)
+    ]
+    document = {
+        "scenario": scenario,
+        "scenario_params": {"n_agents": 0},
+        "seed": seed,
+        "machine": {"processor": "cpu", "numpy": "2", "numpy_simd": list(simd)},
+        "mode": mode,
+        "per_episode": per_episode,
+    }
+    path.write_text(json.dumps(document))
+    return path
+
+
+S, C, T = "success", "collision", "timeout"
+
+
+def test_paired_comparison_counts_every_change_per_episode(tmp_path):
+    before = [
+        _report(tmp_path / "b0.json", [S, S, C, T, S]),
+        _report(tmp_path / "b1.json", [C, S], seed=1),
+    ]
+    after = [
+        _report(tmp_path / "a0.json", [S, C, S, S, S]),
+        _report(tmp_path / "a1.json", [S, S], seed=1),
+    ]
+    result = compare_reports(load_side(before), load_side(after))
+    assert result["episodes"] == 7 and result["report_seeds"] == [0, 1]
+    assert result["transitions"][S] == {S: 3, C: 1, T: 0}
+    assert result["transitions"][C] == {S: 2, C: 0, T: 0}
+    assert result["transitions"][T] == {S: 1, C: 0, T: 0}
+    success = result["tests"][S]
+    assert success["gained"] == ["0#2", "0#3", "1#0"] and success["lost"] == ["0#1"]
+    assert success["net"] == 2 and success["p_value"] == pytest.approx(mcnemar_p(3, 1), abs=1e-4)
+    assert result["tests"][C]["gained"] == ["0#1"] and result["tests"][C]["lost"] == ["0#2", "1#0"]
+    assert result["before"]["success_rate"] == pytest.approx(4 / 7)
+    assert result["after"]["success_rate"] == pytest.approx(6 / 7)
+    assert result["notes"] == []
+
+
+def test_reports_of_other_episodes_are_refused(tmp_path):
+    b = load_side([_report(tmp_path / "b.json", [S, S, S])])
+    with pytest.raises(ValueError, match="one side only"):
+        compare_reports(b, load_side([_report(tmp_path / "a.json", [S, S])]))
+    with pytest.raises(ValueError, match="one side only"):
+        compare_reports(b, load_side([_report(tmp_path / "c.json", [S, S, S], seed=1)]))
+    with pytest.raises(ValueError, match="scenario"):
+        compare_reports(b, load_side([_report(tmp_path / "d.json", [S, S, S], scenario="hotel")]))
+    with pytest.raises(ValueError, match="two reports"):
+        load_side([tmp_path / "b.json", tmp_path / "b.json"])
+    with pytest.raises(ValueError, match="one scenario and policy"):
+        load_side([tmp_path / "b.json", _report(tmp_path / "e.json", [S], seed=2, mode="sgap")])
+
+
+def test_a_multi_policy_report_needs_the_policy_named(tmp_path):
+    path = tmp_path / "all.json"
+    one = json.loads(_report(tmp_path / "x.json", [S, C]).read_text())
+    document = {k: one[k] for k in ("scenario", "scenario_params", "seed", "machine")}
+    document["modes"] = {
+        "ssa_only": {"per_episode": one["per_episode"]},
+        "full": {"per_episode": [{**e, "outcome": S} for e in one["per_episode"]]},
+    }
+    path.write_text(json.dumps(document))
+    with pytest.raises(ValueError, match="holds modes ssa_only, full"):
+        load_side([path])
+    with pytest.raises(ValueError, match="no mode 'orca'"):
+        load_side([path], "orca")
+    result = compare_reports(load_side([path], "ssa_only"), load_side([path], "full"))
+    assert result["before"]["policy"] == "ssa_only" and result["tests"][S]["gained"] == ["0#1"]
+
+
+def test_reports_from_different_machines_are_compared_with_a_note(tmp_path):
+    b = load_side([_report(tmp_path / "b.json", [S, C])])
+    a = load_side([_report(tmp_path / "a.json", [S, S], simd=("X86_V3", "X86_V4"))])
+    assert any("different machines" in n for n in compare_reports(b, a)["notes"])
+
+
+def test_compare_command_prints_the_table_and_writes_json(tmp_path, capsys):
+    b = _report(tmp_path / "b.json", [S, C, C, S])
+    a = _report(tmp_path / "a.json", [S, S, S, S])
+    out = tmp_path / "cmp.json"
+    assert main(["compare", "--before", str(b), "--after", str(a), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| success | 50.0 % [15.0, 85.0] | 100.0 % [51.0, 100.0] | 2 | 0 | 0.5 |" in printed
+    assert "Became successes: 0#1, 0#2." in printed
+    assert json.loads(out.read_text())["tests"]["collision"]["lost"] == ["0#1", "0#2"]
+    assert main(["compare", "--before", str(b), "--after", str(tmp_path / "none.json")]) == 2
+    assert "cannot read" in capsys.readouterr().err
