@@ -33,6 +33,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import PointCloud2
 
+from hdagap_bringup.compare import rate_interval
 from hdagap_bringup.mcap_io import Recording
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.topics import GOAL_POSE, GROUND_TRUTH, ODOM
@@ -240,7 +241,8 @@ def _modes_of(document: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
-    """Success and collision rates, one group of bars per scenario and mode; saved as PNG.
+    """Success and collision rates, one group of bars per scenario and mode, with their 95 %
+    Wilson intervals where a report gives its episode count; saved as PNG.
 
     Args:
         documents: ``bench`` JSON reports (one scenario each, one or several modes).
@@ -249,12 +251,13 @@ def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
     Raises:
         ValueError: no documents, or one that is not a ``bench`` report.
     """
-    groups: list[tuple[str, float, float]] = []
+    groups: list[tuple[str, float, float, int | None]] = []
     for document in documents:
         try:
             for mode, report in _modes_of(document).items():
                 label = f"{document['scenario']}\n{mode}"
-                groups.append((label, report["success_rate"], report["collision_rate"]))
+                rates = (report["success_rate"], report["collision_rate"])
+                groups.append((label, *rates, report.get("episodes")))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a bench report (missing {exc})") from None
     if not groups:
@@ -266,6 +269,21 @@ def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
     collision = np.array([g[2] for g in groups]) * 100
     ax.bar(x - 0.2, success, 0.4, color=GOAL_COLOR, label="success")
     ax.bar(x + 0.2, collision, 0.4, color=PATH_COLOR, label="collision")
+    # 95 % Wilson intervals, for reports that say how many episodes they rest on.
+    for offset, column in ((-0.2, 1), (0.2, 2)):
+        for xi, group in zip(x, groups, strict=True):
+            n = group[3]
+            if n:
+                low, high = rate_interval(round(group[column] * n), n)
+                rate = 100 * group[column]
+                ax.errorbar(
+                    xi + offset,
+                    rate,
+                    yerr=[[rate - 100 * low], [100 * high - rate]],
+                    color="black",
+                    capsize=3,
+                    linewidth=0.8,
+                )
     for xi, s, c in zip(x, success, collision, strict=True):
         ax.text(xi - 0.2, s + 1, f"{s:.0f}", ha="center", fontsize=8)
         ax.text(xi + 0.2, c + 1, f"{c:.0f}", ha="center", fontsize=8)

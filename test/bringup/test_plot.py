@@ -128,6 +128,16 @@ def test_bench_summary_has_a_bar_per_rate(tmp_path: Path) -> None:
         plot_benchmark([{"scenario": "x"}], tmp_path / "bad.png")
 
 
+def test_bench_summary_draws_the_wilson_interval_of_each_rate(tmp_path: Path) -> None:
+    doc = {"scenario": "eth", "mode": "full", "success_rate": 0.95, "collision_rate": 0.05}
+    fig = plot_benchmark([{**doc, "episodes": 100}], tmp_path / "ci.png")
+    bars = [c.get_segments()[0] for c in fig.axes[0].collections]  # one error bar per rate
+    spans = sorted(float(end[1]) for seg in bars for end in seg)
+    # 5 and 95 of 100 episodes, in %: the Wilson interval, not the rate +- a normal error.
+    assert spans == pytest.approx([2.15, 11.18, 88.82, 97.85], abs=0.01)
+    assert not plot_benchmark([doc], tmp_path / "no_n.png").axes[0].collections
+
+
 def test_plot_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     mcap = tmp_path / "run.mcap"
     write_run(mcap, agents_at([(0.3, 0.0)]), steps=30)
