@@ -10,9 +10,11 @@ When the SSA is infeasible, the step is filtered again with the reference toward
 heading of :mod:`hdagap_safety.escape` (the plan's direction preferred), so that among the
 controls of least violation the robot gets the one that turns and drives out of the trap; it
 keeps that reference until no safety index is active any more. With the escape's anticipation
-(``ssa.escape.anticipation_s > 0``) it also escapes, and keeps escaping, while the plan followed
-from where the robot is would come within ``ssa.escape.clear_m`` of a tracked agent within that
-time.
+(``ssa.escape.anticipation_s > 0``) it also escapes, and keeps escaping, while following the
+plan would bring the robot within ``ssa.escape.clear_m`` of a tracked agent within that time:
+judged on the path the robot drives, rolled out through the tracking controller and its limits
+(:meth:`~hdagap_safety.reference.ReferenceController.rollout`), not on the plan's waypoints,
+which a unicycle cannot follow round a sharp turn.
 """
 
 from __future__ import annotations
@@ -132,7 +134,7 @@ class SafetyController:
         escape = self.ssa.params.escape
         # Asked at most once per step: when it starts an escape, it also decides whether to go on.
         plan_unsafe = functools.cache(
-            lambda: self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s)
+            lambda: self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s, dt_s)
         )
         if not self._escaping:
             u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
@@ -166,17 +168,23 @@ class SafetyController:
         agents_xy: np.ndarray,
         agents_vel: np.ndarray,
         t_s: float,
+        dt_s: float,
     ) -> bool:
-        """With anticipation: whether following the plan (or, without one, standing still)
-        from where the robot is comes within ``clear_m`` of an agent within
-        ``anticipation_s``."""
+        """With anticipation: whether following the plan (or, without one, braking) from where
+        the robot is comes within ``clear_m`` of an agent within ``anticipation_s``: the path
+        the robot drives (``anticipation_path`` ``"rollout"``) or the plan's own."""
         escape = self.ssa.params.escape
         if not escape.anticipates:
             return False
-        times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
-        if plan is None or len(plan.positions_m) == 0:
+        if escape.anticipation_path == "rollout":
+            steps = max(1, math.ceil(escape.anticipation_s / dt_s - 1e-9))
+            path = self.reference.rollout(state, plan, t_s, dt_s, steps)
+            times = dt_s * np.arange(steps + 1)
+        elif plan is None or len(plan.positions_m) == 0:
+            times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
             path = np.broadcast_to(state.position, (len(times), 2))
         else:
+            times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
             ahead = plan_positions(plan, t_s + times)
             path = state.position + ahead - ahead[0]
         finite = finite_agents(agents_xy, agents_vel)

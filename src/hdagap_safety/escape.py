@@ -24,8 +24,10 @@ robot turns and drives out where the filter allows.
 derivative ahead, which is enough when agents are as slow as the robot. A robot that needs a
 second to reach full speed or to stop, among people faster than it, is trapped long before the
 index becomes active. With anticipation the controller also escapes whenever the plan itself,
-followed from where the robot is, is predicted to come within ``clear_m`` of a tracked agent
-within ``anticipation_s`` (:func:`path_clearance`; after its last waypoint the plan holds
+as the robot will drive it (:meth:`~hdagap_safety.reference.ReferenceController.rollout`: the
+tracking controller and the robot's limits, which cut the corners of a plan that turns faster
+than the robot can; ``anticipation_path``), is predicted to come within ``clear_m`` of a tracked
+agent within ``anticipation_s`` (:func:`path_clearance`; after its last waypoint the plan holds
 still, as the robot would). The escape candidates then follow the robot's dynamics more
 closely: after the turn the speed ramps up at the acceleration limit instead of jumping to full
 speed, and braking to rest where it is (waiting for the agents to pass) is a candidate too,
@@ -44,7 +46,10 @@ from typing import NamedTuple
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState
-from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, at_least, require
+from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, at_least, one_of, require
+
+ANTICIPATION_PATHS = ("rollout", "plan")
+"""Values of :attr:`EscapeParams.anticipation_path`."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,10 @@ class EscapeParams:
             ``clear_m`` of an agent within this many seconds, and score the candidates with the
             acceleration limit and a braking candidate (see the module docstring); ``0``
             escapes on infeasible SSA steps only.
+        anticipation_path: which robot path anticipation predicts: ``"rollout"``, where the
+            robot drives following the plan with its tracking controller and its limits (a
+            unicycle cuts the corners of a plan that turns faster than it can), or ``"plan"``,
+            the plan's own positions shifted to start where the robot is.
     """
 
     enabled: bool = True
@@ -73,6 +82,7 @@ class EscapeParams:
     clear_m: float = 0.1
     switch_fraction: float = 0.1
     anticipation_s: float = 0.0
+    anticipation_path: str = "rollout"
 
     def __post_init__(self) -> None:
         require(
@@ -84,6 +94,7 @@ class EscapeParams:
             clear_m=POSITIVE,
             switch_fraction=NON_NEGATIVE,
             anticipation_s=NON_NEGATIVE,
+            anticipation_path=one_of(*ANTICIPATION_PATHS),
         )
 
     @property

@@ -90,6 +90,25 @@ def sample_plan(plan: Plan, t_s: float) -> tuple[FloatArray, FloatArray]:
     return positions[i] + frac * (positions[i + 1] - positions[i]), velocity
 
 
+def _plan_samples(plan: Plan, times_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`sample_plan` at many times at once: positions and velocities, each (T, 2)."""
+    positions = plan.positions_m
+    n_segments = len(positions) - 1
+    s = (np.asarray(times_s, dtype=float) - plan.stamp_s) / plan.dt_s
+    if n_segments == 0:
+        return np.broadcast_to(positions[-1], (len(s), 2)).copy(), np.zeros((len(s), 2))
+    i = np.clip(s.astype(int), 0, n_segments - 1)
+    frac = np.clip(s - i, 0.0, 1.0)[:, None]
+    segment = positions[i + 1] - positions[i]
+    points = positions[i] + frac * segment
+    velocity = segment / plan.dt_s
+    after = s > n_segments + _PLAN_INDEX_TOL
+    before = s < -_PLAN_INDEX_TOL
+    points[after], points[before] = positions[-1], positions[0]
+    velocity[after | before] = 0.0
+    return points, velocity
+
+
 def plan_positions(plan: Plan, times_s: FloatArray) -> FloatArray:
     """Positions the plan prescribes at many times at once, shape (T, 2), m: linear between
     waypoints, the first one held before the plan's start and the last one after its end (as
@@ -135,6 +154,69 @@ class ReferenceController:
         tau = self.params.position_time_constant_s
         v_des = v_plan + (x_plan - state.position - v_plan * dt_s) / tau
         return self.track_velocity(state, v_des, dt_s)
+
+    def rollout(
+        self, state: RobotState, plan: Plan | None, t_s: float, dt_s: float, steps: int
+    ) -> FloatArray:
+        """Where the robot drives in the next ``steps`` control steps if it follows ``plan``
+        with this controller (no SSA): positions at ``t_s + k dt_s``, ``k = 0..steps``, shape
+        ``(steps + 1, 2)``, m.
+
+        A plan is a path through time, not a path the robot can drive: it may turn more sharply
+        than the yaw-rate limit allows or ask for a speed the robot reaches only later, and then
+        the robot cuts the corner. This is the path it takes instead. For the unicycle it is the
+        same computation as :meth:`control` and the model's step, in scalars (a control step's
+        rollout costs tens of microseconds instead of milliseconds).
+        """
+        if not isinstance(self.model, UnicycleModel) or plan is None or len(plan.positions_m) == 0:
+            return self._rollout_generic(state, plan, t_s, dt_s, steps)
+        targets, velocities = _plan_samples(plan, t_s + dt_s * np.arange(1, steps + 1))
+        samples = zip(targets.tolist(), velocities.tolist(), strict=True)
+        lim = self.model.limits
+        v_min, v_max, a_max = lim.v_min_mps, lim.v_max_mps, lim.accel_max_mps2
+        w_max, reverses = lim.yaw_rate_max_radps, lim.reverses
+        tau, tau_h = self.params.position_time_constant_s, self.params.heading_time_constant_s
+        min_speed = self.params.min_heading_speed_mps
+        x, y, yaw, vx, vy = state.x_m, state.y_m, state.yaw_rad, state.vx_mps, state.vy_mps
+        path = [(x, y)]
+        for (px, py), (pvx, pvy) in samples:
+            c, s = math.cos(yaw), math.sin(yaw)
+            along = vx * c + vy * s
+            v = along if reverses else math.hypot(vx, vy)
+            # ReferenceController.control and track_velocity:
+            dx = pvx + (px - x - pvx * dt_s) / tau
+            dy = pvy + (py - y - pvy * dt_s) / tau
+            speed_des = min(math.hypot(dx, dy), v_max)
+            if speed_des < min_speed:
+                omega = forward = 0.0
+            else:
+                err = math.atan2(dy, dx) - yaw
+                err = math.atan2(math.sin(err), math.cos(err))
+                omega = err / tau_h
+                forward = speed_des * max(math.cos(err), 0.0)
+            a_lo = max(-a_max, (v_min - v) / dt_s)
+            a_hi = max(min(a_max, (v_max - v) / dt_s), a_lo)
+            accel = min(max((forward - v) / dt_s, a_lo), a_hi)
+            omega = min(max(omega, -w_max), w_max)
+            # UnicycleModel.command_from_control and step:
+            dv = min(max(v + accel * dt_s - along, -a_max * dt_s), a_max * dt_s)
+            speed = min(max(along + dv, v_min), v_max)
+            yaw = math.atan2(math.sin(yaw + omega * dt_s), math.cos(yaw + omega * dt_s))
+            vx, vy = speed * math.cos(yaw), speed * math.sin(yaw)
+            x, y = x + vx * dt_s, y + vy * dt_s
+            path.append((x, y))
+        return np.array(path)
+
+    def _rollout_generic(
+        self, state: RobotState, plan: Plan | None, t_s: float, dt_s: float, steps: int
+    ) -> FloatArray:
+        path = np.empty((steps + 1, 2))
+        path[0] = state.position
+        for k in range(steps):
+            u = self.control(state, plan, t_s + k * dt_s, dt_s)
+            state = self.model.step(state, self.model.command_from_control(state, u, dt_s), dt_s)
+            path[k + 1] = state.position
+        return path
 
     def brake(self, state: RobotState, dt_s: float) -> FloatArray:
         """Control that decelerates toward rest as fast as the limits allow, without steering."""

@@ -287,6 +287,23 @@ def test_anticipation_avoids_a_person_the_one_step_ssa_meets(
     assert escape_steps > 0
 
 
+@pytest.mark.parametrize(("path", "escapes"), [("rollout", True), ("plan", False)])
+def test_anticipation_judges_the_path_the_robot_drives(path: str, escapes: bool) -> None:
+    # The robot drives east at 1 m/s and the plan turns back west. The plan keeps 1.03 m from a
+    # person standing at (1.0, 0.25); the robot, braking while it turns around, passes 0.7 m
+    # from them, inside the 0.8 m clearance. Only the rollout sees it.
+    profile = StackParams.for_scenario(ETH)
+    escape = replace(profile.ssa.escape, anticipation_path=path)
+    ssa = replace(profile.ssa, escape=escape)
+    controller = SafetyController(HUMAN_ROBOT, profile.reference, ssa, goal_xy=(-20.0, 0.0))
+    plan = Plan(0.0, DT_S, np.column_stack([-0.095 * np.arange(31), np.zeros(31)]))
+    tracks = empty_tracks(1)
+    tracks["x"], tracks["y"] = 1.0, 0.25
+    state = RobotState(0.0, 0.0, 0.0, 1.0, 0.0)
+    controller.step(state, plan, tracks, 0.0, DT_S)
+    assert controller.escaping is escapes
+
+
 def test_anticipation_leaves_a_clear_plan_alone() -> None:
     # A person walking parallel 3 m to the side never comes near the plan: no escape.
     closest, escape_steps = _human_scene_min_distance([3.0, 0.0], [0.0, 1.5], 2.0)

@@ -20,6 +20,7 @@ from hdagap_sim.scenarios import get_scenario
 DT_S = 0.1
 UNICYCLE = get_scenario("paper-20").make_robot_model()
 HOLONOMIC = get_scenario("paper-50-holonomic").make_robot_model()
+HUMAN_UNICYCLE = get_scenario("eth").make_robot_model()  # reverses at up to 0.5 m/s
 MODELS = pytest.mark.parametrize("model", [UNICYCLE, HOLONOMIC], ids=lambda m: m.name)
 
 
@@ -141,3 +142,67 @@ def test_brake_stays_within_deceleration_limit() -> None:
 def test_invalid_parameters_are_rejected() -> None:
     with pytest.raises(ValueError, match="invalid reference"):
         ReferenceParams(position_time_constant_s=0.0)
+
+
+def _closed_loop_positions(
+    controller: ReferenceController, state: RobotState, plan: Plan | None, t_s: float, steps: int
+) -> np.ndarray:
+    model = controller.model
+    positions = [state.position]
+    for k in range(steps):
+        u = controller.control(state, plan, t_s + k * DT_S, DT_S)
+        state = model.step(state, model.command_from_control(state, u, DT_S), DT_S)
+        positions.append(state.position)
+    return np.array(positions)
+
+
+ROLLOUT_PLANS = {
+    "ahead": np.column_stack([0.01 * np.arange(31), np.zeros(31)]),
+    "hook": np.vstack(
+        [
+            np.column_stack([0.01 * np.arange(6), np.zeros(6)]),
+            [[0.05, 0.01 * k] for k in range(1, 26)],
+        ]
+    ),
+    "behind": np.column_stack([-0.01 * np.arange(31), np.zeros(31)]),
+    "short": np.array([[0.0, 0.0], [0.0, 0.01], [0.0, 0.02]]),
+    "single": np.array([[0.3, -0.2]]),
+}
+
+
+@pytest.mark.parametrize(
+    "model", [UNICYCLE, HUMAN_UNICYCLE, HOLONOMIC], ids=["paper", "human", "holonomic"]
+)
+@pytest.mark.parametrize("plan_name", sorted(ROLLOUT_PLANS))
+@pytest.mark.parametrize(("speed", "yaw"), [(0.0, 0.0), (1.0, 0.3), (-0.4, -2.0)])
+def test_rollout_is_the_closed_loop_of_control_and_the_model(
+    model: RobotModel, plan_name: str, speed: float, yaw: float
+) -> None:
+    # Plans scaled to the robot's speed; a start velocity the model may not allow (reversing
+    # for the paper's robot, off-axis for the holonomic one) is what a real odometry can report.
+    scale = model.limits.v_max_mps / 0.1
+    plan = Plan(0.25, DT_S, scale * ROLLOUT_PLANS[plan_name])
+    v = speed * model.limits.v_max_mps
+    state = RobotState(0.1, -0.2, yaw, v * math.cos(yaw), v * math.sin(yaw), 0.3)
+    controller = ReferenceController(model)
+    for t_s in (0.3, 0.0, 5.0):  # inside the plan, before it starts, after it ends
+        expected = _closed_loop_positions(controller, state, plan, t_s, 20)
+        np.testing.assert_allclose(
+            controller.rollout(state, plan, t_s, DT_S, 20), expected, atol=1e-12
+        )
+    np.testing.assert_allclose(
+        controller.rollout(state, None, 0.3, DT_S, 5),
+        _closed_loop_positions(controller, state, None, 0.3, 5),
+        atol=1e-12,
+    )
+
+
+def test_rollout_cuts_the_corner_of_a_plan_behind_the_robot() -> None:
+    # The human-scale robot drives east at 1 m/s; the plan goes west from where it is. The
+    # unicycle brakes while it turns around and covers 0.3 m east first; the plan never does.
+    controller = ReferenceController(HUMAN_UNICYCLE)
+    plan = Plan(0.0, DT_S, np.column_stack([-0.095 * np.arange(31), np.zeros(31)]))
+    path = controller.rollout(RobotState(0.0, 0.0, 0.0, 1.0, 0.0), plan, 0.0, DT_S, 20)
+    assert path.shape == (21, 2)
+    assert 0.25 < path[:, 0].max() < 0.4
+    assert path[-1, 0] < 0  # turned around and following it by 2 s

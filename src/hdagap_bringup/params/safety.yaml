@@ -26,6 +26,7 @@ safety:
         clear_m: 0.1
         switch_fraction: 0.1
         anticipation_s: 0.0
+        anticipation_path: rollout
     staleness:
       plan_timeout_s: 1.0
       odom_timeout_s: 0.5
