@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from hdagap_msgs_py.kinematics import RobotModel, UnicycleModel
+from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
 from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
 from hdagap_safety.escape import escape_velocity, path_clearance
 from hdagap_safety.reference import (
@@ -176,8 +176,12 @@ class SafetyController:
         escape = self.ssa.params.escape
         if not escape.anticipates:
             return False
+        finite = finite_agents(agents_xy, agents_vel)
+        agents_xy, agents_vel = agents_xy[finite], agents_vel[finite]
         if escape.anticipation_path == "rollout":
             steps = max(1, math.ceil(escape.anticipation_s / dt_s - 1e-9))
+            if self._out_of_reach(state, agents_xy, agents_vel, steps * dt_s, escape.clear_m):
+                return False
             path = self.reference.rollout(state, plan, t_s, dt_s, steps)
             times = dt_s * np.arange(steps + 1)
         elif plan is None or len(plan.positions_m) == 0:
@@ -187,9 +191,27 @@ class SafetyController:
             times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
             ahead = plan_positions(plan, t_s + times)
             path = state.position + ahead - ahead[0]
-        finite = finite_agents(agents_xy, agents_vel)
-        clearance = path_clearance(path, times, agents_xy[finite], agents_vel[finite])
-        return clearance < escape.clear_m
+        return path_clearance(path, times, agents_xy, agents_vel) < escape.clear_m
+
+    def _out_of_reach(
+        self,
+        state: RobotState,
+        agents_xy: np.ndarray,
+        agents_vel: np.ndarray,
+        horizon_s: float,
+        clear_m: float,
+    ) -> bool:
+        """Whether no path the robot can drive within ``horizon_s`` comes within ``clear_m`` of
+        any agent at constant velocity: then the rollout need not be computed, its answer would
+        be the same (the robot's speed stays within its limits, per axis for the holonomic)."""
+        limits = self.model.limits
+        v_max = max(limits.v_max_mps, -limits.v_min_mps)
+        if isinstance(self.model, HolonomicModel):
+            v_max *= math.sqrt(2.0)
+        robot_reach = max(v_max, state.speed_mps) * horizon_s
+        agent_reach = np.hypot(agents_vel[:, 0], agents_vel[:, 1]) * horizon_s
+        distance = np.hypot(agents_xy[:, 0] - state.x_m, agents_xy[:, 1] - state.y_m)
+        return bool(np.all(distance - agent_reach - robot_reach > clear_m + 1e-9))
 
     def _escape_reference(
         self,

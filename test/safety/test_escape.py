@@ -397,3 +397,29 @@ def test_reset_ends_an_escape_in_progress() -> None:
     assert controller.escaping
     controller.reset()
     assert not controller.escaping
+
+
+@pytest.mark.parametrize("model", [HUMAN_ROBOT, UNICYCLE], ids=["human", "paper"])
+def test_out_of_reach_never_skips_a_rollout_that_comes_close(model: UnicycleModel) -> None:
+    # The anticipation skips its rollout when no agent can come within clear_m of anywhere the
+    # robot can drive in the time. Over random scenes (plans of any speed and shape, agents
+    # near and far), whenever it skips, the rollout would have found the plan clear.
+    rng = np.random.default_rng(3)
+    scale = model.limits.v_max_mps  # metres the robot covers in a second
+    controller = SafetyController(model, goal_xy=(0.0, 0.0))
+    horizon_s, clear_m = 2.0, 0.8 * scale
+    skipped = 0
+    for _ in range(300):
+        speed = rng.uniform(model.limits.v_min_mps, model.limits.v_max_mps)
+        yaw = rng.uniform(-np.pi, np.pi)
+        state = RobotState(0.0, 0.0, yaw, speed * math.cos(yaw), speed * math.sin(yaw))
+        waypoints = np.cumsum(rng.normal(0.0, 0.2 * scale, (31, 2)), axis=0)
+        plan = Plan(0.0, DT_S, waypoints)
+        n = rng.integers(1, 6)
+        agents = rng.uniform(-8 * scale, 8 * scale, (n, 2))
+        vel = rng.normal(0.0, 1.5 * scale, (n, 2))
+        if controller._out_of_reach(state, agents, vel, horizon_s, clear_m):
+            skipped += 1
+            path = controller.reference.rollout(state, plan, 0.0, DT_S, 20)
+            assert path_clearance(path, DT_S * np.arange(21), agents, vel) > clear_m
+    assert 30 < skipped < 270
