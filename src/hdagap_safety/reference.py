@@ -165,8 +165,8 @@ class ReferenceController:
         A plan is a path through time, not a path the robot can drive: it may turn more sharply
         than the yaw-rate limit allows or ask for a speed the robot reaches only later, and then
         the robot cuts the corner. This is the path it takes instead. For the unicycle it is the
-        same computation as :meth:`control` and the model's step, in scalars (a control step's
-        rollout costs tens of microseconds instead of milliseconds).
+        same computation as :meth:`control` and the model's step, in scalars: about a tenth of
+        the cost of calling them (a 2 s rollout, 20 steps, takes a few tenths of a millisecond).
         """
         if not isinstance(self.model, UnicycleModel) or plan is None or len(plan.positions_m) == 0:
             return self._rollout_generic(state, plan, t_s, dt_s, steps)
