@@ -14,13 +14,15 @@ keeps that reference until no safety index is active any more. With the escape's
 plan would bring the robot within ``ssa.escape.clear_m`` of a tracked agent within that time:
 judged on the path the robot drives, rolled out through the tracking controller and its limits
 (:meth:`~hdagap_safety.reference.ReferenceController.rollout`), not on the plan's waypoints,
-which a unicycle cannot follow round a sharp turn.
+which a unicycle cannot follow round a sharp turn; and the escape headings are scored on the
+paths it drives toward them (:meth:`~hdagap_safety.reference.ReferenceController.heading_rollouts`).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -213,6 +215,21 @@ class SafetyController:
         distance = np.hypot(agents_xy[:, 0] - state.x_m, agents_xy[:, 1] - state.y_m)
         return bool(np.all(distance - agent_reach - robot_reach > clear_m + 1e-9))
 
+    def _heading_paths(
+        self, state: RobotState, dt_s: float
+    ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+        """With the rollout anticipation and a unicycle: the paths it drives toward each escape
+        heading over the escape's horizon, for :func:`escape_velocity` to score."""
+        escape = self.ssa.params.escape
+        if escape.anticipation_path != "rollout" or not isinstance(self.model, UnicycleModel):
+            return None
+        steps = max(1, math.ceil(escape.horizon_s / dt_s - 1e-9))
+        times = dt_s * np.arange(steps + 1)
+        return lambda headings: (
+            self.reference.heading_rollouts(state, headings, dt_s, steps),
+            times,
+        )
+
     def _escape_reference(
         self,
         state: RobotState,
@@ -241,6 +258,7 @@ class SafetyController:
             accel_mps2=limits.accel_max_mps2,
             v_min_mps=limits.v_min_mps if isinstance(self.model, UnicycleModel) else 0.0,
             previous_heading_rad=self._escape_heading,
+            heading_paths=self._heading_paths(state, dt_s),
         )
         # Only a heading is kept from step to step; braking or backing away is chosen afresh.
         moving = not escape.reverse and bool(np.any(escape.velocity))

@@ -34,12 +34,16 @@ speed, and braking to rest where it is (waiting for the agents to pass) is a can
 preferred over any heading 90 degrees or more off the plan's direction; so is backing away along
 the heading (braking, then reversing at the robot's reverse speed limit) for a robot that can
 reverse (``v_min_mps < 0``), ranked just after braking. The previous heading is kept only
-between two steps that both chose a heading.
+between two steps that both chose a heading. With ``anticipation_path`` ``"rollout"`` the
+safety controller scores each heading on the path its unicycle drives toward it
+(``heading_paths``: the tracking law slows the robot while it turns, where the model above
+coasts at its speed), as it judges the plan on the path the robot drives.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -69,10 +73,11 @@ class EscapeParams:
             ``clear_m`` of an agent within this many seconds, and score the candidates with the
             acceleration limit and a braking candidate (see the module docstring); ``0``
             escapes on infeasible SSA steps only.
-        anticipation_path: which robot path anticipation predicts: ``"rollout"``, where the
-            robot drives following the plan with its tracking controller and its limits (a
-            unicycle cuts the corners of a plan that turns faster than it can), or ``"plan"``,
-            the plan's own positions shifted to start where the robot is.
+        anticipation_path: which robot paths anticipation predicts: ``"rollout"``, where the
+            robot drives with its tracking controller and its limits, following the plan (a
+            unicycle cuts the corners of a plan that turns faster than it can) and toward each
+            escape heading (it slows while it turns); or ``"plan"``, the plan's own positions
+            shifted to start where the robot is, and the turn-then-drive escape model.
     """
 
     enabled: bool = True
@@ -120,6 +125,17 @@ def path_clearance(
         return math.inf
     agents = np.asarray(agents_xy)[None] + np.asarray(times_s)[:, None, None] * agents_vel
     return float(np.linalg.norm(np.asarray(path_xy)[:, None, :] - agents, axis=-1).min())
+
+
+def paths_clearance(
+    paths_xy: FloatArray, times_s: FloatArray, agents_xy: FloatArray, agents_vel: FloatArray
+) -> FloatArray:
+    """:func:`path_clearance` of many timed paths at once: shape (h, T, 2) -> (h,), m."""
+    if len(agents_xy) == 0:
+        return np.full(len(paths_xy), np.inf)
+    agents = np.asarray(agents_xy)[None] + np.asarray(times_s)[:, None, None] * agents_vel
+    gaps = np.linalg.norm(np.asarray(paths_xy)[:, :, None, :] - agents[None], axis=-1)
+    return gaps.min(axis=(1, 2))
 
 
 def _ramp_distance(
@@ -259,6 +275,7 @@ def escape_velocity(
     accel_mps2: float = math.inf,
     v_min_mps: float = 0.0,
     previous_heading_rad: float | None = None,
+    heading_paths: Callable[[FloatArray], tuple[FloatArray, FloatArray]] | None = None,
 ) -> Escape:
     """Velocity toward the best escape, and its predicted clearance.
 
@@ -276,6 +293,10 @@ def escape_velocity(
             backing away is a candidate.
         previous_heading_rad: the heading chosen at the previous step of this escape, if any
             (``None`` also when the previous step braked or backed away).
+        heading_paths: with ``params.anticipates``, the paths the robot drives toward each
+            heading, ``headings -> (positions (h, T, 2), times (T,))`` (e.g.
+            :meth:`~hdagap_safety.reference.ReferenceController.heading_rollouts`), scored
+            instead of the turn-then-drive model of :func:`predicted_clearance`.
 
     Returns:
         Full speed along the best heading; with ``params.anticipates`` also zero when braking
@@ -284,17 +305,20 @@ def escape_velocity(
     anticipates = params.anticipates
     reverse_index = -1
     headings = np.linspace(-np.pi, np.pi, params.n_headings, endpoint=False)
-    clearance = predicted_clearance(
-        state,
-        headings,
-        agents_xy,
-        agents_vel,
-        v_max_mps=v_max_mps,
-        turn_rate_radps=turn_rate_radps,
-        horizon_s=params.horizon_s,
-        n_samples=params.n_samples,
-        accel_mps2=accel_mps2 if anticipates else math.inf,
-    )
+    if anticipates and heading_paths is not None:
+        clearance = paths_clearance(*heading_paths(headings), agents_xy, agents_vel)
+    else:
+        clearance = predicted_clearance(
+            state,
+            headings,
+            agents_xy,
+            agents_vel,
+            v_max_mps=v_max_mps,
+            turn_rate_radps=turn_rate_radps,
+            horizon_s=params.horizon_s,
+            n_samples=params.n_samples,
+            accel_mps2=accel_mps2 if anticipates else math.inf,
+        )
     if preferred_dir is not None and float(np.hypot(*preferred_dir)) > 0:
         preferred = float(np.arctan2(preferred_dir[1], preferred_dir[0]))
     else:

@@ -207,6 +207,50 @@ class ReferenceController:
             path.append((x, y))
         return np.array(path)
 
+    def heading_rollouts(
+        self, state: RobotState, headings_rad: FloatArray, dt_s: float, steps: int
+    ) -> FloatArray:
+        """Where a unicycle drives in ``steps`` control steps steering toward full speed along
+        each heading (:meth:`track_velocity`, as the escape's reference does), shape
+        ``(headings, steps + 1, 2)``, m: turning while it slows down, then speeding up.
+
+        Raises:
+            TypeError: for a robot model that is not a unicycle.
+        """
+        if not isinstance(self.model, UnicycleModel):
+            raise TypeError(f"heading rollouts are for the unicycle, not {self.model.name!r}")
+        lim = self.model.limits
+        tau_h, dt = self.params.heading_time_constant_s, dt_s
+        headings = np.asarray(headings_rad, dtype=float)
+        n = len(headings)
+        x, y = np.full(n, state.x_m), np.full(n, state.y_m)
+        yaw, vx, vy = np.full(n, state.yaw_rad), np.full(n, state.vx_mps), np.full(n, state.vy_mps)
+        steer = lim.v_max_mps >= self.params.min_heading_speed_mps
+        paths = np.empty((n, steps + 1, 2))
+        paths[:, 0, 0], paths[:, 0, 1] = x, y
+        for k in range(steps):
+            c, s = np.cos(yaw), np.sin(yaw)
+            along = vx * c + vy * s
+            v = along if lim.reverses else np.hypot(vx, vy)
+            if steer:
+                err = headings - yaw
+                err = np.arctan2(np.sin(err), np.cos(err))
+                omega = err / tau_h
+                forward = lim.v_max_mps * np.maximum(np.cos(err), 0.0)
+            else:
+                omega = forward = np.zeros(n)
+            a_lo = np.maximum(-lim.accel_max_mps2, (lim.v_min_mps - v) / dt)
+            a_hi = np.maximum(np.minimum(lim.accel_max_mps2, (lim.v_max_mps - v) / dt), a_lo)
+            accel = np.minimum(np.maximum((forward - v) / dt, a_lo), a_hi)
+            omega = np.clip(omega, -lim.yaw_rate_max_radps, lim.yaw_rate_max_radps)
+            dv = np.clip(v + accel * dt - along, -lim.accel_max_mps2 * dt, lim.accel_max_mps2 * dt)
+            speed = np.clip(along + dv, lim.v_min_mps, lim.v_max_mps)
+            yaw = np.arctan2(np.sin(yaw + omega * dt), np.cos(yaw + omega * dt))
+            vx, vy = speed * np.cos(yaw), speed * np.sin(yaw)
+            x, y = x + vx * dt, y + vy * dt
+            paths[:, k + 1, 0], paths[:, k + 1, 1] = x, y
+        return paths
+
     def _rollout_generic(
         self, state: RobotState, plan: Plan | None, t_s: float, dt_s: float, steps: int
     ) -> FloatArray:

@@ -324,8 +324,9 @@ def test_reversing_clearance_backs_away_after_braking() -> None:
 def _two_crossing_people_min_distance(model: UnicycleModel) -> tuple[float, bool]:
     """The robot at rest facing north with a plan north; two people side by side walking west
     at 1.5 m/s, 2 m to its right and 0.3 m and 1.1 m ahead of it (they pass its line in 1.3 s):
-    standing, driving on and turning away all stay within reach of one of them. Returns the
-    smallest true centre distance over 6 s and whether the first escape backs away."""
+    standing, driving on and turning away all stay within the 0.8 m clearance of one of them.
+    Returns the smallest true centre distance over 6 s and whether the first escape (scored
+    on the paths the controller's unicycle drives) backs away."""
     profile = StackParams.for_scenario(ETH)
     controller = SafetyController(model, profile.reference, profile.ssa, goal_xy=(0.0, 20.0))
     plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.095 * np.arange(101)]))
@@ -342,17 +343,21 @@ def _two_crossing_people_min_distance(model: UnicycleModel) -> tuple[float, bool
         turn_rate_radps=model.limits.yaw_rate_max_radps,
         accel_mps2=model.limits.accel_max_mps2,
         v_min_mps=model.limits.v_min_mps,
+        heading_paths=controller._heading_paths(state, DT_S),
     )
     closest = _closed_loop_min_distance(controller, model, plan, state, agents, vel)
     return closest, first.reverse
 
 
 def test_a_robot_that_can_reverse_backs_away_from_people_crossing_just_ahead() -> None:
+    # Forward only, it turns away and passes inside the clearance (0.69 m); backing away keeps
+    # nearly all of it (0.79 m).
     forward_only = UnicycleModel(replace(HUMAN_ROBOT.limits, v_min_mps=0.0))
-    hit, reversed_first = _two_crossing_people_min_distance(forward_only)
-    assert not reversed_first and hit < HUMAN_COLLISION_M
+    clear_m = StackParams.for_scenario(ETH).ssa.escape.clear_m
+    turned, reversed_first = _two_crossing_people_min_distance(forward_only)
+    assert not reversed_first and HUMAN_COLLISION_M < turned < clear_m - 0.05
     backed, reversed_first = _two_crossing_people_min_distance(HUMAN_ROBOT)
-    assert reversed_first and backed > HUMAN_COLLISION_M
+    assert reversed_first and backed > turned + 0.05
 
 
 def test_escape_keeps_its_heading_among_about_equal_ones() -> None:
@@ -423,3 +428,28 @@ def test_out_of_reach_never_skips_a_rollout_that_comes_close(model: UnicycleMode
             path = controller.reference.rollout(state, plan, 0.0, DT_S, 20)
             assert path_clearance(path, DT_S * np.arange(21), agents, vel) > clear_m
     assert 30 < skipped < 270
+
+
+def test_escape_scores_the_paths_it_is_given() -> None:
+    # With anticipation the controller hands escape_velocity the paths its unicycle drives
+    # toward each heading, and those are what is scored. A person 2 m ahead walks through the
+    # robot's position at 1 m/s (so braking is no escape); every given path stays put except
+    # heading 7's (-110 deg), which leaves: it wins, where the turn-then-drive model picks a
+    # heading near the robot's own yaw.
+    state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
+    params = replace(EscapeParams(), clear_m=0.8, anticipation_s=2.0)
+    agents, vel = np.array([[2.0, 0.0]]), np.array([[-1.0, 0.0]])
+    times = np.linspace(0.0, 4.0, 5)
+
+    def paths(headings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = np.zeros((len(headings), len(times), 2))
+        out[7, 1:] = [0.0, -3.0]
+        return out, times
+
+    kwargs = {"v_max_mps": 1.0, "turn_rate_radps": 2.0, "accel_mps2": 1.0}
+    headings = np.linspace(-np.pi, np.pi, params.n_headings, endpoint=False)
+    modelled = escape_velocity(state, agents, vel, None, params, **kwargs)
+    assert abs(math.atan2(modelled.velocity[1], modelled.velocity[0])) < math.radians(90)
+    given = escape_velocity(state, agents, vel, None, params, heading_paths=paths, **kwargs)
+    assert given.velocity == pytest.approx([math.cos(headings[7]), math.sin(headings[7])])
+    assert given.clearance_m == pytest.approx(2.0)

@@ -206,3 +206,33 @@ def test_rollout_cuts_the_corner_of_a_plan_behind_the_robot() -> None:
     assert path.shape == (21, 2)
     assert 0.25 < path[:, 0].max() < 0.4
     assert path[-1, 0] < 0  # turned around and following it by 2 s
+
+
+@pytest.mark.parametrize("model", [UNICYCLE, HUMAN_UNICYCLE], ids=["paper", "human"])
+def test_heading_rollouts_are_the_closed_loop_toward_each_heading(model: RobotModel) -> None:
+    controller = ReferenceController(model)
+    v = 0.7 * model.limits.v_max_mps
+    state = RobotState(0.1, -0.2, 0.4, v * math.cos(0.4), v * math.sin(0.4))
+    headings = np.linspace(-np.pi, np.pi, 12, endpoint=False)
+    paths = controller.heading_rollouts(state, headings, DT_S, 40)
+    assert paths.shape == (12, 41, 2)
+    for heading, path in zip(headings, paths, strict=True):
+        target = model.limits.v_max_mps * np.array([math.cos(heading), math.sin(heading)])
+        s, expected = state, [state.position]
+        for _ in range(40):
+            u = controller.track_velocity(s, target, DT_S)
+            s = model.step(s, model.command_from_control(s, u, DT_S), DT_S)
+            expected.append(s.position)
+        np.testing.assert_allclose(path, expected, atol=1e-12)
+    # Turning round to the heading behind it, it slows and turns first: it never gets as far
+    # along the heading as the one straight ahead does.
+    ahead, behind = (
+        paths[np.argmin(np.abs(headings - 0.4))],
+        paths[np.argmin(np.abs(headings + 2.7))],
+    )
+    assert np.hypot(*(behind[-1] - state.position)) < np.hypot(*(ahead[-1] - state.position))
+
+
+def test_heading_rollouts_are_for_the_unicycle() -> None:
+    with pytest.raises(TypeError, match="unicycle"):
+        ReferenceController(HOLONOMIC).heading_rollouts(RobotState(0, 0, 0, 0, 0), [0.0], DT_S, 3)
