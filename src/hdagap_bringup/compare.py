@@ -71,6 +71,8 @@ def _mode_report(document: dict[str, Any], mode: str | None, path: Path) -> tupl
             raise ValueError(f"{path} holds modes {', '.join(modes)}: choose one (--*-mode)")
         if mode not in modes:
             raise ValueError(f"{path} has no mode {mode!r} (it has {', '.join(modes)})")
+        if "per_episode" not in modes[mode]:
+            raise ValueError(f"{path}: mode {mode!r} has no per_episode records")
         return mode, modes[mode]
     if "per_episode" not in document:
         raise ValueError(f"{path} is not a benchmark report (no per_episode)")
@@ -90,13 +92,13 @@ def load_side(paths: Sequence[Path], mode: str | None = None) -> Side:
 
     Raises:
         ValueError: an unreadable or non-benchmark file, a missing or ambiguous mode, reports of
-            different scenarios or policies, or an episode in two of them.
+            different scenarios, scenario parameters or policies, or an episode in two of them.
     """
     if not paths:
         raise ValueError("no reports given")
     episodes: dict[tuple[str, int], dict[str, Any]] = {}
     scenarios, modes, seeds, machines = set(), set(), [], []
-    params: dict[str, Any] = {}
+    params: dict[str, Any] | None = None
     for path in paths:
         try:
             document = json.loads(Path(path).read_text())
@@ -108,6 +110,8 @@ def load_side(paths: Sequence[Path], mode: str | None = None) -> Side:
         modes.add(name)
         seeds.append(document.get("seed"))
         machines.append(_machine(document))
+        if params is not None and document.get("scenario_params", {}) != params:
+            raise ValueError(f"{path}: other scenario parameters than the side's first report")
         params = document.get("scenario_params", {})
         for e in report["per_episode"]:
             key = (scenario, int(e["seed"]))
@@ -125,7 +129,7 @@ def load_side(paths: Sequence[Path], mode: str | None = None) -> Side:
         episodes=episodes,
         report_seeds=tuple(seeds),
         machines=tuple(dict.fromkeys(machines)),
-        scenario_params=params,
+        scenario_params=params or {},
     )
 
 

@@ -99,6 +99,12 @@ def test_reports_of_other_episodes_are_refused(tmp_path):
         compare_reports(b, load_side([_report(tmp_path / "d.json", [S, S, S], scenario="hotel")]))
     with pytest.raises(ValueError, match="two reports"):
         load_side([tmp_path / "b.json", tmp_path / "b.json"])
+    other = json.loads((tmp_path / "b.json").read_text())
+    other.update(seed=3, scenario_params={"n_agents": 5})
+    other["per_episode"] = [{**e, "seed": e["seed"] + 3000} for e in other["per_episode"]]
+    (tmp_path / "f.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="other scenario parameters"):
+        load_side([tmp_path / "b.json", tmp_path / "f.json"])
     with pytest.raises(ValueError, match="one scenario and policy"):
         load_side([tmp_path / "b.json", _report(tmp_path / "e.json", [S], seed=2, mode="sgap")])
 
@@ -116,6 +122,10 @@ def test_a_multi_policy_report_needs_the_policy_named(tmp_path):
         load_side([path])
     with pytest.raises(ValueError, match="no mode 'orca'"):
         load_side([path], "orca")
+    summary_only = tmp_path / "summary.json"
+    summary_only.write_text(json.dumps({**document, "modes": {"full": {"success_rate": 1.0}}}))
+    with pytest.raises(ValueError, match="no per_episode"):
+        load_side([summary_only], "full")
     result = compare_reports(load_side([path], "ssa_only"), load_side([path], "full"))
     assert result["before"]["policy"] == "ssa_only" and result["tests"][S]["gained"] == ["0#1"]
 
