@@ -121,10 +121,7 @@ def path_clearance(
     Returns:
         The smallest distance over the samples; ``inf`` with no agents.
     """
-    if len(agents_xy) == 0:
-        return math.inf
-    agents = np.asarray(agents_xy)[None] + np.asarray(times_s)[:, None, None] * agents_vel
-    return float(np.linalg.norm(np.asarray(path_xy)[:, None, :] - agents, axis=-1).min())
+    return float(paths_clearance(np.asarray(path_xy)[None], times_s, agents_xy, agents_vel)[0])
 
 
 def paths_clearance(
@@ -133,7 +130,8 @@ def paths_clearance(
     """:func:`path_clearance` of many timed paths at once: shape (h, T, 2) -> (h,), m."""
     if len(agents_xy) == 0:
         return np.full(len(paths_xy), np.inf)
-    agents = np.asarray(agents_xy)[None] + np.asarray(times_s)[:, None, None] * agents_vel
+    times = np.asarray(times_s)[:, None, None]
+    agents = np.asarray(agents_xy)[None] + times * np.asarray(agents_vel)
     gaps = np.linalg.norm(np.asarray(paths_xy)[:, :, None, :] - agents[None], axis=-1)
     return gaps.min(axis=(1, 2))
 
@@ -198,9 +196,7 @@ def predicted_clearance(
         + coast_s[..., None] * state.velocity
         + drive_m[..., None] * direction[:, None, :]
     )  # (h, T, 2)
-    agents = np.asarray(agents_xy)[None, :, :] + t[:, None, None] * np.asarray(agents_vel)[None]
-    gaps = np.linalg.norm(robot[:, :, None, :] - agents[None, :, :, :], axis=-1)  # (h, T, m)
-    return gaps.min(axis=(1, 2))
+    return paths_clearance(robot, t, agents_xy, agents_vel)
 
 
 def braking_clearance(
