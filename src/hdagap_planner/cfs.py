@@ -200,7 +200,9 @@ class CFSOptimizer:
     ) -> FloatArray | None:
         """One QP solve from a warm start: the solution, or ``None`` if OSQP did not find one
         (including data it refuses: an infinite safe distance makes a lower bound of +inf)."""
-        solver = osqp.OSQP()
+        # Naming the algebra spares OSQP's default lookup, which tries to import its CUDA and
+        # MKL backends at every construction (~0.7 ms per plan of failed imports).
+        solver = osqp.OSQP(algebra="builtin")
         try:
             solver.setup(
                 self._p,
