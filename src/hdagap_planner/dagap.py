@@ -23,6 +23,7 @@ import numpy as np
 
 from hdagap_msgs_py.types import FloatArray
 from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, at_least, require
+from hdagap_planner.egocircle import inflated_egocircle
 from hdagap_planner.gaps import Gap, GapParams, detect_gaps
 
 
@@ -127,16 +128,25 @@ def synthesize_trajectories(
     origin = np.asarray(origin_xy_m, dtype=float)
     goal = np.asarray(goal_xy_m, dtype=float)
     horizon = centers_xy_m.shape[0] - 1
+    # Every step's view from the origin at once (one vectorised call instead of one a step).
+    egos = inflated_egocircle(origin, centers_xy_m, radii_m) if dynamic else None
     trajectories = [
         GapTrajectory(points=[origin], gap=g, gap_history=[g])
-        for g in detect_gaps(origin, centers_xy_m[0], radii_m[0], goal, gap_params)
+        for g in detect_gaps(
+            origin,
+            centers_xy_m[0],
+            radii_m[0],
+            goal,
+            gap_params,
+            ego=None if egos is None else egos[0],
+        )
     ]
     for i in range(1, horizon + 1):
         step_idx = i if dynamic else 0
-        if dynamic:
+        if egos is not None:
             _follow_gaps(
                 trajectories,
-                detect_gaps(origin, centers_xy_m[i], radii_m[i], goal, gap_params),
+                detect_gaps(origin, centers_xy_m[i], radii_m[i], goal, gap_params, ego=egos[i]),
                 i,
                 params.max_trajectories,
             )

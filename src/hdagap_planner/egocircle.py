@@ -35,6 +35,20 @@ class InflatedEgocircle:
         """Counter-clockwise edge (left tangent bearing) of each circle."""
         return self.bearing_rad + self.half_width_rad
 
+    def __getitem__(self, index: int) -> InflatedEgocircle:
+        """The circles at one leading index, e.g. one step of a horizon computed at once."""
+        return InflatedEgocircle(
+            self.bearing_rad[index], self.half_width_rad[index], self.tangent_range_m[index]
+        )
+
+    def joined(self, other: InflatedEgocircle) -> InflatedEgocircle:
+        """Both views' circles along the last axis, this one's first (same origin)."""
+        return InflatedEgocircle(
+            np.concatenate([self.bearing_rad, other.bearing_rad], axis=-1),
+            np.concatenate([self.half_width_rad, other.half_width_rad], axis=-1),
+            np.concatenate([self.tangent_range_m, other.tangent_range_m], axis=-1),
+        )
+
 
 def inflated_egocircle(
     origin_xy_m: FloatArray, centers_xy_m: FloatArray, radii_m: FloatArray

@@ -107,9 +107,9 @@ def free_intervals(ego: InflatedEgocircle) -> list[tuple[float, float, int, int]
     ends = starts + 2.0 * ego.half_width_rad
     order = np.argsort(starts)
     # Sweep the sorted intervals into blocks; each block remembers which circles bound it.
+    # (Python floats: indexing numpy arrays element by element costs more than the sweep.)
     blocks: list[list[float]] = []  # [start, end, i_start, i_end]
-    for i in order:
-        s, e = float(starts[i]), float(ends[i])
+    for i, s, e in zip(order.tolist(), starts[order].tolist(), ends[order].tolist(), strict=True):
         if blocks and s <= blocks[-1][1]:
             if e > blocks[-1][1]:
                 blocks[-1][1] = e
@@ -161,38 +161,46 @@ def detect_gaps(
     radii_m: FloatArray,
     goal_xy_m: FloatArray,
     params: GapParams,
+    *,
+    ego: InflatedEgocircle | None = None,
 ) -> list[Gap]:
     """Detect the passable gaps around ``origin`` among inflated circles (real and virtual).
 
     With no circle at all there is nothing to pass between: the caller plans straight to the goal.
+
+    Args:
+        ego: the circles' :func:`inflated_egocircle` from ``origin``, if the caller has it
+            (e.g. for every step of a horizon, computed at once); computed here otherwise.
     """
     origin = np.asarray(origin_xy_m, dtype=float)
     centers = np.asarray(centers_xy_m, dtype=float).reshape(-1, 2)
-    radii = np.broadcast_to(np.asarray(radii_m, dtype=float), (len(centers),))
     if len(centers) == 0:
         return []
-    ego = inflated_egocircle(origin, centers, radii)
+    if ego is None:
+        radii = np.broadcast_to(np.asarray(radii_m, dtype=float), (len(centers),))
+        ego = inflated_egocircle(origin, centers, radii)
     virtual = _virtual_agents(free_intervals(ego), origin, params)
     if len(virtual):
-        centers = np.vstack([centers, virtual])
-        radii = np.concatenate([radii, np.full(len(virtual), params.virtual_radius_m)])
-        ego = inflated_egocircle(origin, centers, radii)
+        ego = ego.joined(inflated_egocircle(origin, virtual, params.virtual_radius_m))
 
     goal = np.asarray(goal_xy_m, dtype=float)
     to_goal = goal - origin
     goal_bearing = math.atan2(to_goal[1], to_goal[0])
     goal_range = min(float(np.hypot(*to_goal)), params.gap_goal_range_m)
+    ox, oy = origin.tolist()
     left, right, tangent = ego.left_rad, ego.right_rad, ego.tangent_range_m
 
     gaps = []
     for start, end, i_start, i_end in free_intervals(ego):
         if end - start <= params.angle_threshold_rad:
             continue
-        p_start = origin + tangent[i_start] * np.array(
-            [math.cos(left[i_start]), math.sin(left[i_start])]
-        )
-        p_end = origin + tangent[i_end] * np.array([math.cos(right[i_end]), math.sin(right[i_end])])
-        if np.hypot(*(p_end - p_start)) <= params.min_width_m:
+        # In Python floats: the same arithmetic as numpy's on two-vectors, at a fraction of the
+        # cost.
+        t_start, a_start = float(tangent[i_start]), float(left[i_start])
+        t_end, a_end = float(tangent[i_end]), float(right[i_end])
+        sx, sy = ox + t_start * math.cos(a_start), oy + t_start * math.sin(a_start)
+        ex, ey = ox + t_end * math.cos(a_end), oy + t_end * math.sin(a_end)
+        if np.hypot(ex - sx, ey - sy) <= params.min_width_m:
             continue
         margin = min(params.goal_margin_rad, 0.5 * (end - start))
         bearing = min(
@@ -202,9 +210,11 @@ def detect_gaps(
             Gap(
                 start_rad=start,
                 end_rad=end,
-                start_xy_m=p_start,
-                end_xy_m=p_end,
-                goal_xy_m=origin + goal_range * np.array([math.cos(bearing), math.sin(bearing)]),
+                start_xy_m=np.array([sx, sy]),
+                end_xy_m=np.array([ex, ey]),
+                goal_xy_m=np.array(
+                    [ox + goal_range * math.cos(bearing), oy + goal_range * math.sin(bearing)]
+                ),
             )
         )
     return gaps

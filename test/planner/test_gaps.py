@@ -116,3 +116,36 @@ def test_virtual_agents_split_a_wide_open_span():
     )
     assert len(gaps) >= 3
     assert all(g.width_rad < math.pi for g in gaps)
+
+
+def test_gaps_from_a_whole_horizon_view_equal_those_computed_step_by_step():
+    # The DAGap synthesis views every step of the horizon at once and hands each step's view to
+    # detect_gaps: the gaps (virtual agents included) must be exactly those of the step alone.
+    rng = np.random.default_rng(3)
+    origin, goal = np.array([0.05, -0.1]), np.array([0.35, 0.95])
+    centers = rng.uniform(-0.5, 0.5, (12, 9, 2))  # 12 steps, 9 agents
+    radii = rng.uniform(0.04, 0.1, (12, 9))
+    centers[4] = [[0.3, 0.0]] * 9  # a step with one wide free span: virtual agents
+    views = inflated_egocircle(origin, centers, radii)
+    compared = 0
+    for i in range(len(centers)):
+        alone = detect_gaps(origin, centers[i], radii[i], goal, GapParams())
+        given = detect_gaps(origin, centers[i], radii[i], goal, GapParams(), ego=views[i])
+        assert len(given) == len(alone)
+        for a, b in zip(alone, given, strict=True):
+            assert (a.start_rad, a.end_rad) == (b.start_rad, b.end_rad)
+            for name in ("start_xy_m", "end_xy_m", "goal_xy_m"):
+                assert np.array_equal(getattr(a, name), getattr(b, name))
+        compared += len(alone)
+    assert compared >= 12
+
+
+def test_joined_views_hold_both_sets_of_circles_in_order():
+    a = inflated_egocircle(ORIGIN, np.array([[0.3, 0.0]]), np.array([0.05]))
+    b = inflated_egocircle(ORIGIN, np.array([[0.0, 0.4], [-0.2, 0.0]]), 0.06)
+    both = inflated_egocircle(
+        ORIGIN, np.array([[0.3, 0.0], [0.0, 0.4], [-0.2, 0.0]]), np.array([0.05, 0.06, 0.06])
+    )
+    joined = a.joined(b)
+    for name in ("bearing_rad", "half_width_rad", "tangent_range_m"):
+        assert np.array_equal(getattr(joined, name), getattr(both, name))
