@@ -131,8 +131,7 @@ class SafetyController:
             if plan is None or len(plan.positions_m) == 0:
                 self.counters.incr("no_plan")
             u_ref = self.reference.control(state, plan, t_s, dt_s)
-        agents_xy = np.column_stack([tracks["x"], tracks["y"]])
-        agents_vel = np.column_stack([tracks["vx"], tracks["vy"]])
+        agents_xy, agents_vel = _track_columns(tracks)
         escape = self.ssa.params.escape
         # Asked at most once per step: when it starts an escape, it also decides whether to go on.
         plan_unsafe = functools.cache(
@@ -270,3 +269,11 @@ class SafetyController:
             lo, hi = self.model.control_bounds(state, dt_s)
             return np.clip(np.array([-limits.accel_max_mps2, 0.0]), lo, hi)
         return self.reference.track_velocity(state, escape.velocity, dt_s)
+
+
+def _track_columns(tracks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Estimated agent centres and velocities of a track table, each ``(m, 2)``."""
+    columns = np.empty((4, len(tracks)))
+    for row, name in enumerate(("x", "y", "vx", "vy")):
+        columns[row] = tracks[name]
+    return columns[:2].T, columns[2:].T

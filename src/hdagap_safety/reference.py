@@ -286,4 +286,4 @@ class ReferenceController:
                 omega = heading_error / self.params.heading_time_constant_s
                 forward = speed_des * max(math.cos(heading_error), 0.0)
             u = np.array([(forward - self.model.forward_speed_mps(state)) / dt_s, omega])
-        return np.clip(u, lo, hi)
+        return np.minimum(np.maximum(u, lo), hi)

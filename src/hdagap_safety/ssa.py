@@ -115,9 +115,15 @@ def safety_index(rel_pos: FloatArray, rel_vel: FloatArray, d_min: float, k: floa
     Returns:
         ``phi``, shape (m,), m^2; non-negative means the constraint is active.
     """
-    d = np.maximum(np.linalg.norm(rel_pos, axis=1), _MIN_DISTANCE_M)
-    d_dot = np.sum(rel_pos * rel_vel, axis=1) / d
+    d = np.maximum(_row_norms(rel_pos), _MIN_DISTANCE_M)
+    d_dot = np.add.reduce(rel_pos * rel_vel, axis=1) / d
     return d_min**2 - d**2 - k * d_dot
+
+
+def _row_norms(rows: FloatArray) -> FloatArray:
+    """``np.linalg.norm(rows, axis=1)`` (the same arithmetic) without its dispatch, which costs
+    more than the sum for a few dozen rows."""
+    return np.sqrt(np.add.reduce(rows * rows, axis=1))
 
 
 def safety_index_lie_derivatives(
@@ -134,17 +140,19 @@ def safety_index_lie_derivatives(
     Returns:
         ``(L_f phi (m,), L_g phi (m, 2))`` in m^2/s and m^2/s per unit of control.
     """
-    d = np.maximum(np.linalg.norm(rel_pos, axis=1), _MIN_DISTANCE_M)
+    d = np.maximum(_row_norms(rel_pos), _MIN_DISTANCE_M)
     n = rel_pos / d[:, None]
-    d_dot = np.sum(n * rel_vel, axis=1)
-    lf = -2.0 * d * d_dot - k * (np.sum(rel_vel**2, axis=1) - d_dot**2) / d
+    d_dot = np.add.reduce(n * rel_vel, axis=1)
+    lf = -2.0 * d * d_dot - k * (np.add.reduce(rel_vel**2, axis=1) - d_dot**2) / d
     lg = -k * n @ control_matrix
     return lf, lg
 
 
 def finite_agents(agents_xy: FloatArray, agents_vel: FloatArray) -> np.ndarray:
     """Which agents have a finite position and velocity (the others say nothing usable)."""
-    return np.isfinite(agents_xy).all(axis=1) & np.isfinite(agents_vel).all(axis=1)
+    return np.logical_and.reduce(np.isfinite(agents_xy), axis=1) & np.logical_and.reduce(
+        np.isfinite(agents_vel), axis=1
+    )
 
 
 def control_scale(model: RobotModel) -> FloatArray:
@@ -200,12 +208,14 @@ class SSAFilter:
         """
         lo, hi = self.model.control_bounds(state, dt_s)
         u_ref = np.asarray(u_ref, dtype=float)
-        u_clipped = np.clip(u_ref, lo, hi)
+        # (np.minimum / np.maximum are np.clip without its wrapper's cost, here once a step.)
+        u_clipped = np.minimum(np.maximum(u_ref, lo), hi)
         agents_xy = np.asarray(agents_xy, dtype=float).reshape(-1, 2)
         agents_vel = np.asarray(agents_vel, dtype=float).reshape(-1, 2)
         finite = finite_agents(agents_xy, agents_vel)
-        n_ignored = int(np.count_nonzero(~finite))
-        agents_xy, agents_vel = agents_xy[finite], agents_vel[finite]
+        n_ignored = len(finite) - int(np.count_nonzero(finite))
+        if n_ignored:
+            agents_xy, agents_vel = agents_xy[finite], agents_vel[finite]
         if len(agents_xy) == 0:
             return u_clipped, SSAInfo(False, False, 0, -math.inf, n_ignored=n_ignored)
 
@@ -213,7 +223,7 @@ class SSAFilter:
         rel_pos = state.position - agents_xy
         rel_vel = state.velocity - agents_vel
         phi = safety_index(rel_pos, rel_vel, p.d_min_m, p.k)
-        max_phi = float(np.max(phi))
+        max_phi = float(phi.max())
         active = phi >= 0.0
         n_active = int(np.count_nonzero(active))
         if n_active == 0:
