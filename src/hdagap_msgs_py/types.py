@@ -7,6 +7,7 @@ in ``base_scan``, which coincides with ``base_link``. Units are SI throughout (m
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,8 +97,9 @@ class RobotState:
     def velocity(self) -> FloatArray:
         return np.array([self.vx_mps, self.vy_mps])
 
-    @property
+    @functools.cached_property
     def speed_mps(self) -> float:
+        # Cached (a state is immutable): a control step asks for it several times.
         return float(np.hypot(self.vx_mps, self.vy_mps))
 
     def body_velocity(self) -> tuple[float, float]:

@@ -20,7 +20,6 @@ paths it drives toward them (:meth:`~hdagap_safety.reference.ReferenceController
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 
@@ -134,9 +133,13 @@ class SafetyController:
         agents_xy, agents_vel = _track_columns(tracks)
         escape = self.ssa.params.escape
         # Asked at most once per step: when it starts an escape, it also decides whether to go on.
-        plan_unsafe = functools.cache(
-            lambda: self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s, dt_s)
-        )
+        answer: list[bool] = []
+
+        def plan_unsafe() -> bool:
+            if not answer:
+                answer.append(self._plan_unsafe(state, plan, agents_xy, agents_vel, t_s, dt_s))
+            return answer[0]
+
         if not self._escaping:
             u, info = self.ssa.filter(state, u_ref, agents_xy, agents_vel, dt_s)
             self._escaping = escape.enabled and (info.infeasible or plan_unsafe())
