@@ -201,7 +201,7 @@ class CFSOptimizer:
         """One QP solve from a warm start: the solution, or ``None`` if OSQP did not find one
         (including data it refuses: an infinite safe distance makes a lower bound of +inf)."""
         # Naming the algebra spares OSQP's default lookup, which tries to import its CUDA and
-        # MKL backends at every construction (~0.7 ms per plan of failed imports).
+        # MKL backends at every construction (failed imports: about 0.6 ms a plan here).
         solver = osqp.OSQP(algebra="builtin")
         try:
             solver.setup(
