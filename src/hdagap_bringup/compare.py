@@ -81,10 +81,14 @@ def _mode_report(document: dict[str, Any], mode: str | None, path: Path) -> tupl
     return document.get("mode", "?"), document
 
 
+_UNKNOWN = "?"
+"""What :func:`_machine` writes for a field a report does not record."""
+
+
 def _machine(document: dict[str, Any]) -> str:
     m = document.get("machine") or {}
-    simd = ",".join(m.get("numpy_simd") or []) or "?"
-    return f"{m.get('processor', '?')} (numpy {m.get('numpy', '?')}, SIMD {simd})"
+    simd = ",".join(m.get("numpy_simd") or []) or _UNKNOWN
+    return f"{m.get('processor', _UNKNOWN)} (numpy {m.get('numpy', _UNKNOWN)}, SIMD {simd})"
 
 
 def load_side(paths: Sequence[Path], mode: str | None = None) -> Side:
@@ -204,7 +208,12 @@ def _side_summary(side: Side, outcomes: list[str]) -> dict[str, Any]:
 
 def _notes(before: Side, after: Side) -> list[str]:
     notes = []
-    if set(before.machines) != set(after.machines) or len(before.machines) > 1:
+    if any(_UNKNOWN in m for m in (*before.machines, *after.machines)):
+        notes.append(
+            "a report does not name its CPU or numpy's SIMD kernels (it predates them): the "
+            "machines may differ, and outcomes depend on those kernels"
+        )
+    elif set(before.machines) != set(after.machines) or len(before.machines) > 1:
         notes.append(
             "the reports come from different machines, and outcomes depend on the CPU's SIMD "
             "kernels: the difference mixes the change with the machines"

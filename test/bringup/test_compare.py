@@ -136,6 +136,21 @@ def test_reports_from_different_machines_are_compared_with_a_note(tmp_path):
     assert any("different machines" in n for n in compare_reports(b, a)["notes"])
 
 
+def test_a_report_that_does_not_name_its_machine_gets_its_own_note(tmp_path):
+    # Reports written before the machine's CPU and SIMD kernels were recorded: the machines
+    # cannot be told apart, which is not the same as knowing they differ.
+    old = _report(tmp_path / "old.json", [S, C])
+    document = json.loads(old.read_text())
+    document["machine"] = {"python": "3.11.7", "cpus": 2}
+    old.write_text(json.dumps(document))
+    new = _report(tmp_path / "new.json", [S, S])
+    notes = compare_reports(load_side([old]), load_side([new]))["notes"]
+    assert any("does not name its CPU" in n for n in notes)
+    assert not any("different machines" in n for n in notes)
+    same = compare_reports(load_side([new]), load_side([_report(tmp_path / "n2.json", [S, C])]))
+    assert same["notes"] == []
+
+
 def test_compare_command_prints_the_table_and_writes_json(tmp_path, capsys):
     b = _report(tmp_path / "b.json", [S, C, C, S])
     a = _report(tmp_path / "a.json", [S, S, S, S])
