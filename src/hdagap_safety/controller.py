@@ -183,11 +183,11 @@ class SafetyController:
         finite = finite_agents(agents_xy, agents_vel)
         agents_xy, agents_vel = agents_xy[finite], agents_vel[finite]
         if escape.anticipation_path == "rollout":
-            steps = max(1, math.ceil(escape.anticipation_s / dt_s - 1e-9))
-            if self._out_of_reach(state, agents_xy, agents_vel, steps * dt_s, escape.clear_m):
+            times = _step_times(escape.anticipation_s, dt_s)
+            steps = len(times) - 1
+            if self._out_of_reach(state, agents_xy, agents_vel, times[-1], escape.clear_m):
                 return False
             path = self.reference.rollout(state, plan, t_s, dt_s, steps)
-            times = dt_s * np.arange(steps + 1)
         elif plan is None or len(plan.positions_m) == 0:
             times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
             path = np.broadcast_to(state.position, (len(times), 2))
@@ -225,10 +225,9 @@ class SafetyController:
         escape = self.ssa.params.escape
         if escape.anticipation_path != "rollout" or not isinstance(self.model, UnicycleModel):
             return None
-        steps = max(1, math.ceil(escape.horizon_s / dt_s - 1e-9))
-        times = dt_s * np.arange(steps + 1)
+        times = _step_times(escape.horizon_s, dt_s)
         return lambda headings: (
-            self.reference.heading_rollouts(state, headings, dt_s, steps),
+            self.reference.heading_rollouts(state, headings, dt_s, len(times) - 1),
             times,
         )
 
@@ -272,6 +271,13 @@ class SafetyController:
             lo, hi = self.model.control_bounds(state, dt_s)
             return np.clip(np.array([-limits.accel_max_mps2, 0.0]), lo, hi)
         return self.reference.track_velocity(state, escape.velocity, dt_s)
+
+
+def _step_times(duration_s: float, dt_s: float) -> np.ndarray:
+    """Times ``0, dt, ..., k dt`` of the control steps that cover ``duration_s`` (at least one
+    step; a duration a whole number of steps long, up to round-off, takes no extra step)."""
+    steps = max(1, math.ceil(duration_s / dt_s - 1e-9))
+    return dt_s * np.arange(steps + 1)
 
 
 def _track_columns(tracks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
