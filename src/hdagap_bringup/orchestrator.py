@@ -36,7 +36,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
@@ -46,7 +46,7 @@ import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import PointCloud2
@@ -55,7 +55,14 @@ from std_msgs.msg import Float64, String
 from hdagap_bringup.graph import NODES, STATS_TOPIC, SUBSCRIPTIONS, FlatParams, dump_parameters
 from hdagap_bringup.node_runtime import StopFlag, qos_for
 from hdagap_msgs_py import codecs
-from hdagap_msgs_py.topics import CLEARANCE, CMD_VEL, ODOM, RELIABLE_QOS, TRACKS
+from hdagap_msgs_py.topics import (
+    CLEARANCE,
+    CMD_VEL,
+    ODOM,
+    RELIABLE_QOS,
+    TOPICS_BY_NAME,
+    TRACKS,
+)
 from hdagap_msgs_py.types import RobotState
 
 EXIT_OK = 0
@@ -71,8 +78,13 @@ REPLAY_STARTUP_TIMEOUT_S = 120.0
 """How long a replay waits for the live stack's nodes (imports take long on a busy machine)."""
 
 POLL_PERIOD_S = 0.05
-"""Longest wait for a message between two looks at the children: bounds how long a node's death
-goes unnoticed (plus the time to handle what arrived meanwhile)."""
+"""The orchestrator's turn: every period it looks at the children, takes the monitor's messages
+and updates the status line. Bounds how long a node's death goes unnoticed (plus the time to
+handle what arrived meanwhile)."""
+
+CMD_HISTORY = 100
+"""The monitor's ``/cmd_vel`` history: the commands of a turn, counted at its end (2000 per
+second would fill it)."""
 
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 3.0
@@ -483,13 +495,23 @@ class Monitor:
     """The orchestrator's node (``bringup``): watches ``/odom``, ``/cmd_vel``, the clearance (the
     simulator's ``/hdagap/clearance``, else from ``/hdagap/tracks``) and the nodes' live statistics
     for the status line, and sends the zero ``/cmd_vel`` at the end. Its own rclpy context, no
-    signal handlers."""
+    signal handlers. It handles what arrived when asked (:meth:`take`, once per turn of the
+    orchestrator), not as it arrives.
+
+    Args:
+        domain_id: the graph's ROS domain.
+        remaps: topic remappings of the run (``/odom`` and ``/cmd_vel`` are watched by them).
+        goal_xy_m: the goal, for the status line's distance.
+        watch_tracks: subscribe to the tracks, for the clearance the robot knows (``False`` when
+            the simulator publishes the true one: a track table per step is not free to take).
+    """
 
     def __init__(
         self,
         domain_id: int,
         remaps: Mapping[str, str],
         goal_xy_m: tuple[float, float] | None,
+        watch_tracks: bool = True,
     ) -> None:
         self.context = Context()
         rclpy.init(
@@ -498,7 +520,7 @@ class Monitor:
             signal_handler_options=SignalHandlerOptions.NO,
         )
         self.node = Node("bringup", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.goal_xy_m = goal_xy_m
         self.events = 0
@@ -515,9 +537,17 @@ class Monitor:
         self.node.create_subscription(
             Odometry, remaps.get(ODOM, ODOM), self._on_odom, qos_for(ODOM)
         )
-        self.node.create_subscription(Twist, self.cmd_topic, self._on_cmd, qos_for(CMD_VEL))
+        # The monitor takes its messages once per turn (POLL_PERIOD_S): every command of a turn
+        # must still be in the history to be counted.
+        self.node.create_subscription(
+            Twist,
+            self.cmd_topic,
+            self._on_cmd,
+            qos_for(CMD_VEL, replace(TOPICS_BY_NAME[CMD_VEL].qos, depth=CMD_HISTORY)),
+        )
         self.node.create_subscription(Float64, CLEARANCE, self._on_clearance, qos_for(CLEARANCE))
-        self.node.create_subscription(PointCloud2, TRACKS, self._on_tracks, qos_for(TRACKS))
+        if watch_tracks:
+            self.node.create_subscription(PointCloud2, TRACKS, self._on_tracks, qos_for(TRACKS))
         self.node.create_subscription(
             String, STATS_TOPIC, self._on_stats, qos_for(STATS_TOPIC, RELIABLE_QOS)
         )
@@ -545,9 +575,8 @@ class Monitor:
         self.events += 1
         self.commands += 1
 
-    def spin(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for a message, then take whatever else has arrived."""
-        self.executor.spin_once(timeout_sec=timeout_s)
+    def take(self) -> None:
+        """Handle every message that has arrived (without waiting for one)."""
         while True:
             before = self.events
             self.executor.spin_once(timeout_sec=0.0)
@@ -729,7 +758,8 @@ def _run_in_domain(
     for name in started:
         supervisor.start(name, node_argv(name, plan.params_file, plan.remaps, plan.record))
 
-    monitor = Monitor(domain_id, plan.remaps, plan.goal_xy_m)
+    # With the simulator's true clearance, the status line needs no tracks.
+    monitor = Monitor(domain_id, plan.remaps, plan.goal_xy_m, watch_tracks="sim" not in plan.nodes)
     failure: Child | None = None
     finished = False
     timeout: str | None = None
@@ -743,7 +773,11 @@ def _run_in_domain(
                 timeout = str(exc)
         else:
             while not stop.is_set:
-                monitor.spin(POLL_PERIOD_S)
+                # A turn per period, not per message: the monitor would otherwise wake with
+                # every step's odometry, command and clearance, on the cores the control loop
+                # needs (it used as much CPU time as any node).
+                time.sleep(POLL_PERIOD_S)
+                monitor.take()
                 for child in supervisor.poll():
                     if child.name == "sim" and child.returncode == 0:
                         finished = True
@@ -757,7 +791,8 @@ def _run_in_domain(
     finally:
         status.close()
         supervisor.stop([n for n in ("sim", *reversed(started)) if n != "recorder"])
-        monitor.spin(0.05)
+        time.sleep(0.05)
+        monitor.take()
         commands = monitor.commands
         monitor.send_zero_twist()
         supervisor.stop(["recorder"])
@@ -844,7 +879,7 @@ def _play(
     failure: list[Child] = []
 
     def should_stop() -> bool:
-        monitor.spin(0.0)
+        monitor.take()
         for child in supervisor.poll():
             if not failure:
                 _stop_the_robot(child, monitor, err)
