@@ -18,8 +18,9 @@ visible, the simulator's writers matched by their readers and, with the recorder
 every writer of theirs matched by the recorder), then ``settle_s`` for discovery among them. At
 the end of the episode it writes ``result_file`` (outcome, trajectory, latencies) and exits 0; a
 node that does not answer within ``lockstep_timeout_s`` ends the run with exit code 3. The
-latency of a step is the wall time from its scan's publication to the arrival of the command
-computed from it (matched by the stamped copy of ``/cmd_vel``; a repeated step is not timed).
+latency of a step is the wall time from its scan's publication to the arrival on ``/cmd_vel`` of
+the command computed from it (the stamped copy, which follows it, names the step; a repeated
+step is not timed).
 """
 
 from __future__ import annotations
@@ -103,6 +104,7 @@ class SimNode(GraphNode):
 
         self.cmd: VelocityCommand = STOP
         self.cmd_received_wall = -float("inf")
+        self.cmd_received_perf = -float("inf")
         self.answer: VelocityCommand | None = None
         self.planner_done_ns = -1
         self.phase = "starting"
@@ -125,14 +127,21 @@ class SimNode(GraphNode):
     def on_cmd_vel(self, msg: Twist) -> None:
         self.cmd = codecs.decode_twist(msg)
         self.cmd_received_wall = time.monotonic()
+        self.cmd_received_perf = time.perf_counter()
 
     def on_stamped_cmd(self, msg: TwistStamped) -> None:
         stamp_ns = codecs.ns_of(msg.header.stamp)
+        cmd = codecs.decode_twist(msg.twist)
         published = self.scan_published.pop(stamp_ns, None)
         if published is not None:
-            self.latency_s.append(time.perf_counter() - published)
+            # The safety node publishes the command on /cmd_vel, then its stamped copy: the
+            # same command received on /cmd_vel since the scan went out is that step's arrival.
+            # Otherwise (the copy overtook it) the copy's arrival, later, is the latency.
+            on_cmd_vel = cmd == self.cmd and self.cmd_received_perf >= published
+            arrived = self.cmd_received_perf if on_cmd_vel else time.perf_counter()
+            self.latency_s.append(arrived - published)
         if stamp_ns == self.step_ns:
-            self.answer = codecs.decode_twist(msg.twist)
+            self.answer = cmd
 
     def on_recorder_matched(self, msg: String) -> None:
         self.recorder_matched = {str(k): int(v) for k, v in json.loads(msg.data).items()}
