@@ -1,7 +1,8 @@
 """Simulator node: the crowd world as a robot's sensors, driven by ``/cmd_vel``.
 
-Each step publishes ``/clock``, ``/odom``, ``/scan`` (sensor QoS), ``/hdagap/ground_truth`` at
-the step's time and ``/hdagap/clearance`` (the true clearance over the step that led there);
+Each step publishes ``/clock``, ``/odom``, ``/hdagap/ground_truth`` at the step's time,
+``/hdagap/clearance`` (the true clearance over the step that led there) and, last, ``/scan``
+(sensor QoS);
 ``/goal_pose`` is latched once. The world then advances one ``dt`` with the
 command it has:
 
@@ -279,6 +280,11 @@ class SimNode(GraphNode):
         clock, odom, scan, truth = self.step_msgs
         self.clock_pub.publish(clock)
         self.odom_pub.publish(odom)
+        # The evaluation's topics before the scan: the stack's hops after it need the cores.
+        if truth is not None and self.truth_pub is not None:
+            self.truth_pub.publish(truth)
+        if self.clearance_pub is not None:
+            self.clearance_pub.publish(Float64(data=self.world.clearance_m))
         self.published_wall_monotonic = time.monotonic()
         if repeat:
             # Its latency would count the wait: only first answers are timed.
@@ -288,10 +294,6 @@ class SimNode(GraphNode):
                 del self.scan_published[min(self.scan_published)]
             self.scan_published[self.step_ns] = time.perf_counter()
         self.scan_pub.publish(scan)
-        if truth is not None and self.truth_pub is not None:
-            self.truth_pub.publish(truth)
-        if self.clearance_pub is not None:
-            self.clearance_pub.publish(Float64(data=self.world.clearance_m))
 
     def fail(self, reason: str) -> None:
         self.get_logger().error(reason)
