@@ -27,6 +27,7 @@ from hdagap_msgs_py.topics import (
     GOAL_POSE,
     ODOM,
     PLAN,
+    READERS_MATCHED_TOPIC,
     RECORDER_MATCHED_TOPIC,
     SAFE_DISTANCES,
     SCAN,
@@ -124,6 +125,47 @@ PUBLICATIONS: dict[str, tuple[str, ...]] = {
 }
 """The contract topics each stack node always publishes (the planner's optional
 ``/hdagap/markers`` aside; the simulator knows its own writers)."""
+
+
+def unmatched_readers(
+    reports: Mapping[str, Mapping[str, int]],
+    nodes: Iterable[str],
+    own_topics: Iterable[str],
+) -> list[str]:
+    """The stack nodes' readers that have not matched every writer of their topics yet, as
+    readable reasons to wait.
+
+    Args:
+        reports: per node, its last report on
+            :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC` (writers matched per topic read).
+        nodes: the nodes that should be up; each brings the writers of :data:`PUBLICATIONS` and
+            the readers of :data:`SUBSCRIPTIONS` (the recorder reports on its own topic).
+        own_topics: the topics the caller itself writes (one writer each).
+
+    Returns:
+        One reason per node without a report or per topic a node reads from fewer writers than
+        there are (more is fine: e.g. the orchestrator's own ``/cmd_vel``); empty when nothing is
+        missing.
+    """
+    nodes = tuple(nodes)
+    writers = dict.fromkeys(own_topics, 1)
+    for name in nodes:
+        for topic in PUBLICATIONS.get(name, ()):
+            writers[topic] = writers.get(topic, 0) + 1
+    missing = []
+    for name in nodes:
+        if name == "recorder" or name not in SUBSCRIPTIONS:
+            continue
+        report = reports.get(name)
+        if report is None:
+            missing.append(f"{name}'s report on {READERS_MATCHED_TOPIC}")
+            continue
+        missing.extend(
+            f"{name} has matched {report.get(topic, 0)} of {writers[topic]} writer(s) of {topic}"
+            for topic in SUBSCRIPTIONS[name]
+            if report.get(topic, 0) < writers.get(topic, 0)
+        )
+    return missing
 
 
 def unmatched_writers(

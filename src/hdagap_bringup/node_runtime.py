@@ -47,7 +47,13 @@ from hdagap_bringup.graph import (
     number,
 )
 from hdagap_bringup.ros_types import qos_profile
-from hdagap_msgs_py.topics import RELIABLE_QOS, TOPICS_BY_NAME, QosSpec
+from hdagap_msgs_py.topics import (
+    LATCHED_QOS,
+    READERS_MATCHED_TOPIC,
+    RELIABLE_QOS,
+    TOPICS_BY_NAME,
+    QosSpec,
+)
 
 EXIT_OK = 0
 EXIT_BAD_CONFIG = 2
@@ -58,6 +64,9 @@ POLL_PERIOD_S = 0.05
 
 STATS_PERIOD_S = 1.0
 """Wall time between two live statistics messages of a node."""
+
+MATCH_CHECK_PERIOD_S = 0.05
+"""Wall time between two looks at how many writers a node's readers have matched."""
 
 RECENT_SAMPLES = 20
 """Compute times a live statistics message summarises (the newest)."""
@@ -149,6 +158,12 @@ class GraphNode(Node):
         self.rejected_tables = 0
         self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
         self._stats_due = time.monotonic() + STATS_PERIOD_S
+        self._contract_readers: dict[str, Subscription] = {}
+        self._matched: dict[str, int] | None = None
+        self._matched_pub = self.create_publisher(
+            String, READERS_MATCHED_TOPIC, qos_profile(LATCHED_QOS, role="writer")
+        )
+        self._match_check_due = 0.0
 
     def reject(self, why: str) -> None:
         """Drop a message that is not what its topic carries: counted in ``rejected_tables``,
@@ -164,7 +179,10 @@ class GraphNode(Node):
         spec: QosSpec | None = None,
     ) -> Subscription:
         """Subscribe with the contract's QoS (or ``spec`` for a topic outside the contract)."""
-        return self.create_subscription(msg_type, topic, callback, qos_for(topic, spec))
+        subscription = self.create_subscription(msg_type, topic, callback, qos_for(topic, spec))
+        if topic in TOPICS_BY_NAME:
+            self._contract_readers[topic] = subscription
+        return subscription
 
     def publisher(self, msg_type: type[Any], topic: str, spec: QosSpec | None = None) -> Publisher:
         """A publisher with the contract's QoS."""
@@ -201,6 +219,20 @@ class GraphNode(Node):
         self._stats_due = now + STATS_PERIOD_S
         summary = live_statistics(self.get_name(), self.statistics())
         self._stats_pub.publish(String(data=json.dumps(summary)))
+
+    def report_matches_if_due(self) -> None:
+        """Publish on :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC` how many writers each
+        contract reader has matched, when that changed (looked at every
+        :data:`MATCH_CHECK_PERIOD_S`)."""
+        now = time.monotonic()
+        if now < self._match_check_due:
+            return
+        self._match_check_due = now + MATCH_CHECK_PERIOD_S
+        matched = {t: sub.get_publisher_count() for t, sub in self._contract_readers.items()}
+        if matched != self._matched:
+            self._matched = matched
+            report = {"node": self.get_name(), "matched": matched}
+            self._matched_pub.publish(String(data=json.dumps(report)))
 
     def write_statistics(self) -> None:
         path = self.params.get("stats_file")
@@ -241,6 +273,7 @@ def run_node(factory: Callable[[], GraphNode], argv: list[str] | None = None) ->
             executor.spin_once(timeout_sec=node.poll_timeout_s())
             node.poll()
             node.publish_statistics_if_due()
+            node.report_matches_if_due()
         return EXIT_OK if node.exit_code is None else node.exit_code
     finally:
         if node is not None:

@@ -30,6 +30,14 @@ for (:data:`hdagap_bringup.graph.PUBLICATIONS`): a writer matched later than its
 (100 messages, under a second of a lockstep run) would lose the run's first messages to the
 recording. Not part of the recorded contract."""
 
+READERS_MATCHED_TOPIC = "/hdagap/readers_matched"
+"""Every stack node (``std_msgs/String``, latched; JSON ``{"node": name, "matched": {topic:
+writers matched}}``): how many writers each of its readers of contract topics has matched,
+published when that changes. The simulator starts stepping only once every node it waits for has
+matched the writers of the topics it reads: the nodes' writers do not wait for their readers, and
+a plan or a track table sent before its reader matched is lost to it (in lockstep the episode
+would then differ from the in-process one). Not part of the recorded contract."""
+
 FRAME_MAP = "map"
 FRAME_ODOM = "odom"
 FRAME_BASE_LINK = "base_link"

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -38,11 +39,13 @@ from sensor_msgs.msg import LaserScan, PointCloud2
 from std_msgs.msg import Float64, String
 
 from hdagap_bringup.graph import (
+    NODES,
     PLANNER_DONE_TOPIC,
     STAMPED_CMD_TOPIC,
     SUBSCRIPTIONS,
     default_parameters,
     scenario_of,
+    unmatched_readers,
     unmatched_writers,
 )
 from hdagap_bringup.node_runtime import EXIT_FAILURE, EXIT_OK, GraphNode, run_node
@@ -55,6 +58,7 @@ from hdagap_msgs_py.topics import (
     GROUND_TRUTH,
     LATCHED_QOS,
     ODOM,
+    READERS_MATCHED_TOPIC,
     RECORDER_MATCHED_TOPIC,
     RELIABLE_QOS,
     SCAN,
@@ -99,6 +103,14 @@ class SimNode(GraphNode):
             else None
         )
 
+        # One latched report per node: a history for all of them, none overwriting another's.
+        self.readers_matched: dict[str, dict[str, int]] = {}
+        self.subscribe(
+            String,
+            READERS_MATCHED_TOPIC,
+            self.on_readers_matched,
+            replace(LATCHED_QOS, depth=len(NODES)),
+        )
         self.recorder_matched: dict[str, int] | None = None
         if "recorder" in self.expected_nodes:
             self.subscribe(String, RECORDER_MATCHED_TOPIC, self.on_recorder_matched, LATCHED_QOS)
@@ -143,6 +155,12 @@ class SimNode(GraphNode):
             self.latency_s.append(arrived - published)
         if stamp_ns == self.step_ns:
             self.answer = cmd
+
+    def on_readers_matched(self, msg: String) -> None:
+        report = json.loads(msg.data)
+        self.readers_matched[str(report["node"])] = {
+            str(k): int(v) for k, v in report["matched"].items()
+        }
 
     def on_recorder_matched(self, msg: String) -> None:
         self.recorder_matched = {str(k): int(v) for k, v in json.loads(msg.data).items()}
@@ -224,6 +242,9 @@ class SimNode(GraphNode):
             matched = publisher.get_subscription_count()
             if matched < wanted:
                 missing.append(f"{wanted - matched} reader(s) of {topic}")
+        missing.extend(
+            unmatched_readers(self.readers_matched, self.expected_nodes, self.own_topics())
+        )
         missing.extend(self.writers_unmatched_by_recorder())
         if self.lockstep and not self.stamped_cmd_sub.get_publisher_count():
             missing.append(f"a {STAMPED_CMD_TOPIC} publisher")
@@ -235,8 +256,11 @@ class SimNode(GraphNode):
         """What the recorder (if expected) has not matched yet of the graph's writers."""
         if "recorder" not in self.expected_nodes:
             return []
-        own = [topic for topic, _ in self.contract_publishers()] + [GOAL_POSE]
-        return unmatched_writers(self.recorder_matched, self.expected_nodes, own)
+        return unmatched_writers(self.recorder_matched, self.expected_nodes, self.own_topics())
+
+    def own_topics(self) -> list[str]:
+        """The contract topics the simulator writes (one writer each)."""
+        return [topic for topic, _ in self.contract_publishers()] + [GOAL_POSE]
 
     def contract_publishers(self) -> list[tuple[str, Any]]:
         """The simulator's publishers of contract topics, by topic."""

@@ -359,3 +359,33 @@ def test_the_simulator_waits_until_the_recorder_matched_every_writer_of_the_grap
     assert graph.unmatched_writers(late, ("tracking", "recorder"), own) == [
         "1 writer(s) of /scan not matched by the recorder"
     ]
+
+
+def test_the_simulator_waits_until_every_node_matched_the_writers_it_reads() -> None:
+    nodes = (*STACK_NODES, "recorder")
+    own = ("/clock", "/odom", "/scan", "/goal_pose")
+    everything = {
+        "tracking": {"/scan": 1, "/odom": 1},
+        "uncertainty": {"/hdagap/tracks": 1},
+        "planner": {
+            "/hdagap/tracks": 1,
+            "/hdagap/safe_distances": 1,
+            "/odom": 1,
+            "/goal_pose": 1,
+        },
+        # The orchestrator's own /cmd_vel writer is one more: fine.
+        "safety": {"/hdagap/plan": 1, "/hdagap/tracks": 1, "/odom": 2, "/goal_pose": 1},
+    }
+    assert graph.unmatched_readers(everything, nodes, own) == []
+    # The safety node up and reporting, but its plan reader not matched with the planner yet:
+    # the planner's first plans would be lost to it.
+    late = everything | {"safety": everything["safety"] | {"/hdagap/plan": 0}}
+    assert graph.unmatched_readers(late, nodes, own) == [
+        "safety has matched 0 of 1 writer(s) of /hdagap/plan"
+    ]
+    silent = {k: v for k, v in everything.items() if k != "uncertainty"}
+    assert graph.unmatched_readers(silent, nodes, own) == [
+        "uncertainty's report on /hdagap/readers_matched"
+    ]
+    # Without the planner nothing writes plans, and no one waits for them.
+    assert graph.unmatched_readers(late, ("tracking", "safety"), own) == []
