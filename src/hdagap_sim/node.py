@@ -15,8 +15,10 @@ command it has:
   answer a repeated step without handling it twice).
 
 Before the first step the node waits for the ``wait_for_nodes`` to be up (their subscriptions
-visible, the simulator's writers matched by their readers and, with the recorder among them,
-every writer of theirs matched by the recorder), then ``settle_s`` for discovery among them. At
+visible, the simulator's writers matched by their readers, each node's readers matched with every
+writer of their topics, as the node reports on
+:data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC`, and, with the recorder among them, every
+writer of theirs matched by the recorder), then ``settle_s`` for discovery among them. At
 the end of the episode it writes ``result_file`` (outcome, trajectory, latencies) and exits 0; a
 node that does not answer within ``lockstep_timeout_s`` ends the run with exit code 3. The
 latency of a step is the wall time from its scan's publication to the arrival on ``/cmd_vel`` of
