@@ -51,6 +51,15 @@ def empty_tracks(n: int = 0) -> np.ndarray:
     return np.zeros(n, dtype=TRACK_DTYPE)
 
 
+def track_columns(tracks: np.ndarray) -> tuple[FloatArray, FloatArray]:
+    """Estimated agent centres and velocities of a track table, each ``(m, 2)`` (one copy of
+    the four columns; cheaper than two ``column_stack`` calls)."""
+    columns = np.empty((4, len(tracks)))
+    for row, name in enumerate(("x", "y", "vx", "vy")):
+        columns[row] = tracks[name]
+    return columns[:2].T, columns[2:].T
+
+
 @dataclass(frozen=True)
 class LaserScanData:
     """What a ``sensor_msgs/LaserScan`` carries, as numpy.

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hdagap_msgs_py.types import FloatArray, Plan, SafeDistances
+from hdagap_msgs_py.types import FloatArray, Plan, SafeDistances, track_columns
 from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, Bound, at_least, one_of, require
 from hdagap_planner.cfs import CFSOptimizer, CFSParams, max_violation
 from hdagap_planner.dagap import DAGapParams, GapTrajectory, synthesize_trajectories
@@ -132,8 +132,7 @@ class HDAGapPlanner:
         """Predicted centres ``(N+1, m, 2)`` and inflated radii ``(N+1, m)`` of nearby tracks."""
         p = self.params
         n = p.horizon_steps
-        xy = np.column_stack([tracks["x"], tracks["y"]]) if len(tracks) else np.zeros((0, 2))
-        vel = np.column_stack([tracks["vx"], tracks["vy"]]) if len(tracks) else np.zeros((0, 2))
+        xy, vel = track_columns(tracks)
         offset_s = start_time_s - tracks_stamp_s
         # A track whose state is not finite says nowhere in particular: it is left out.
         finite = np.isfinite(xy).all(axis=1) & np.isfinite(vel).all(axis=1)

@@ -26,7 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
-from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand
+from hdagap_msgs_py.types import Counters, Plan, RobotState, VelocityCommand, track_columns
 from hdagap_safety.escape import escape_velocity, path_clearance
 from hdagap_safety.reference import (
     ReferenceController,
@@ -130,7 +130,7 @@ class SafetyController:
             if plan is None or len(plan.positions_m) == 0:
                 self.counters.incr("no_plan")
             u_ref = self.reference.control(state, plan, t_s, dt_s)
-        agents_xy, agents_vel = _track_columns(tracks)
+        agents_xy, agents_vel = track_columns(tracks)
         escape = self.ssa.params.escape
         # Asked at most once per step: when it starts an escape, it also decides whether to go on.
         answer: list[bool] = []
@@ -278,11 +278,3 @@ def _step_times(duration_s: float, dt_s: float) -> np.ndarray:
     step; a duration a whole number of steps long, up to round-off, takes no extra step)."""
     steps = max(1, math.ceil(duration_s / dt_s - 1e-9))
     return dt_s * np.arange(steps + 1)
-
-
-def _track_columns(tracks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Estimated agent centres and velocities of a track table, each ``(m, 2)``."""
-    columns = np.empty((4, len(tracks)))
-    for row, name in enumerate(("x", "y", "vx", "vy")):
-        columns[row] = tracks[name]
-    return columns[:2].T, columns[2:].T
