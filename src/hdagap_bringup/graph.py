@@ -28,7 +28,6 @@ from hdagap_msgs_py.topics import (
     ODOM,
     PLAN,
     READERS_MATCHED_TOPIC,
-    RECORDER_MATCHED_TOPIC,
     SAFE_DISTANCES,
     SCAN,
     TOPICS,
@@ -177,7 +176,7 @@ def unmatched_writers(
 
     Args:
         recorder_matched: the recorder's last report on
-            :data:`~hdagap_msgs_py.topics.RECORDER_MATCHED_TOPIC` (writers matched per recorded
+            :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC` (writers matched per recorded
             topic), ``None`` before the first.
         nodes: the nodes that should be up; each brings the writers of :data:`PUBLICATIONS`.
         own_topics: the topics the caller itself writes (one writer each).
@@ -187,7 +186,7 @@ def unmatched_writers(
         (more is fine: e.g. the orchestrator's own ``/cmd_vel``); empty when nothing is missing.
     """
     if recorder_matched is None:
-        return [f"the recorder's report on {RECORDER_MATCHED_TOPIC}"]
+        return [f"the recorder's report on {READERS_MATCHED_TOPIC}"]
     writers = dict.fromkeys(own_topics, 1)
     for name in nodes:
         for topic in PUBLICATIONS.get(name, ()):

@@ -46,10 +46,8 @@ from hdagap_bringup.graph import (
     integer,
     number,
 )
-from hdagap_bringup.ros_types import qos_profile
+from hdagap_bringup.ros_types import MatchReport, qos_profile
 from hdagap_msgs_py.topics import (
-    LATCHED_QOS,
-    READERS_MATCHED_TOPIC,
     RELIABLE_QOS,
     TOPICS_BY_NAME,
     QosSpec,
@@ -158,11 +156,7 @@ class GraphNode(Node):
         self.rejected_tables = 0
         self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
         self._stats_due = time.monotonic() + STATS_PERIOD_S
-        self._contract_readers: dict[str, Subscription] = {}
-        self._matched: dict[str, int] | None = None
-        self._matched_pub = self.create_publisher(
-            String, READERS_MATCHED_TOPIC, qos_profile(LATCHED_QOS, role="writer")
-        )
+        self._match_report = MatchReport(self)
         self._match_check_due = 0.0
 
     def reject(self, why: str) -> None:
@@ -181,7 +175,7 @@ class GraphNode(Node):
         """Subscribe with the contract's QoS (or ``spec`` for a topic outside the contract)."""
         subscription = self.create_subscription(msg_type, topic, callback, qos_for(topic, spec))
         if topic in TOPICS_BY_NAME:
-            self._contract_readers[topic] = subscription
+            self._match_report.readers[topic] = subscription
         return subscription
 
     def publisher(self, msg_type: type[Any], topic: str, spec: QosSpec | None = None) -> Publisher:
@@ -221,18 +215,13 @@ class GraphNode(Node):
         self._stats_pub.publish(String(data=json.dumps(summary)))
 
     def report_matches_if_due(self) -> None:
-        """Publish on :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC` how many writers each
-        contract reader has matched, when that changed (looked at every
+        """The node's :class:`MatchReport`, if it changed (looked at every
         :data:`MATCH_CHECK_PERIOD_S`)."""
         now = time.monotonic()
         if now < self._match_check_due:
             return
         self._match_check_due = now + MATCH_CHECK_PERIOD_S
-        matched = {t: sub.get_publisher_count() for t, sub in self._contract_readers.items()}
-        if matched != self._matched:
-            self._matched = matched
-            report = {"node": self.get_name(), "matched": matched}
-            self._matched_pub.publish(String(data=json.dumps(report)))
+        self._match_report.publish_if_changed()
 
     def write_statistics(self) -> None:
         path = self.params.get("stats_file")

@@ -14,7 +14,8 @@ message also produces a ``/tf`` message (``tf2_msgs/msg/TFMessage``: map -> odom
 base_scan, at the odometry stamp) so that Foxglove can place scans and markers.
 
 How many writers of each topic its readers have matched goes out (latched) on
-:data:`~hdagap_msgs_py.topics.RECORDER_MATCHED_TOPIC` whenever that changes, checked every loop
+:data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC`, as every node's does
+(:class:`~hdagap_bringup.node_runtime.MatchReport`), whenever that changes, checked every loop
 turn of at most :data:`SPIN_TIMEOUT_S`: the simulator waits for it before its first step.
 
 Durability (see :mod:`hdagap_bringup.mcap_io`): chunks of at most 256 KiB or 1 s; SIGKILL loses
@@ -25,7 +26,6 @@ and lose nothing. Exit status: 0 after a clean close, 2 for bad arguments or an 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
@@ -40,10 +40,8 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
-from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
 
 from hdagap_bringup.mcap_io import CHUNK_SIZE_BYTES, FLUSH_INTERVAL_S, RecordingWriter
 from hdagap_bringup.mcap_schemas import (
@@ -54,12 +52,10 @@ from hdagap_bringup.mcap_schemas import (
     starts_with_stamp,
     tf_message_definition,
 )
-from hdagap_bringup.ros_types import message_class, qos_profile
+from hdagap_bringup.ros_types import MatchReport, message_class, qos_profile
 from hdagap_msgs_py.topics import (
     CLOCK,
-    LATCHED_QOS,
     ODOM,
-    RECORDER_MATCHED_TOPIC,
     TF,
     TOPICS,
     TOPICS_BY_NAME,
@@ -92,15 +88,11 @@ class RecorderNode(Node):
         # either the wall clock or, in sim time, the last /clock received (what ROS time is).
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._sim_time_ns = 0
-        self._readers: dict[str, Subscription] = {}
-        self._matched: dict[str, int] | None = None
-        self._matched_pub = self.create_publisher(
-            String, RECORDER_MATCHED_TOPIC, qos_profile(LATCHED_QOS, role="writer")
-        )
+        self._match_report = MatchReport(self)
         for spec in topics:
             channel = self.resolve_topic_name(spec.name)  # with remappings applied
             writer.add_topic(channel, spec.type_name)
-            self._readers[spec.name] = self.create_subscription(
+            self._match_report.readers[spec.name] = self.create_subscription(
                 message_class(spec.type_name),
                 spec.name,
                 partial(self._on_message, channel, spec, starts_with_stamp(spec.type_name)),
@@ -116,10 +108,7 @@ class RecorderNode(Node):
 
     def report_matches(self) -> None:
         """Publish how many writers each topic's reader has matched, if that changed."""
-        matched = {name: sub.get_publisher_count() for name, sub in self._readers.items()}
-        if matched != self._matched:
-            self._matched = matched
-            self._matched_pub.publish(String(data=json.dumps(matched)))
+        self._match_report.publish_if_changed()
 
     def _on_clock(self, data: bytes) -> None:
         self._sim_time_ns = leading_stamp_ns(data)

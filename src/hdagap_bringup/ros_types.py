@@ -1,4 +1,5 @@
-"""ROS-facing helpers of the recorder and the player: message classes by name, QoS profiles.
+"""ROS-facing helpers of the recorder, the player and the nodes: message classes by name, QoS
+profiles, the report of matched writers.
 
 The ROS 2 wheels do not ship ``rosidl_runtime_py``; :func:`message_class` does what its
 ``get_message`` does (import ``pkg.msg``, take ``Name``) with an error that says what to install.
@@ -7,12 +8,16 @@ The ROS 2 wheels do not ship ``rosidl_runtime_py``; :func:`message_class` does w
 from __future__ import annotations
 
 import importlib
+import json
 from typing import Any, Literal
 
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
+from std_msgs.msg import String
 
 from hdagap_bringup.mcap_schemas import split_type_name
-from hdagap_msgs_py.topics import QosSpec
+from hdagap_msgs_py.topics import LATCHED_QOS, READERS_MATCHED_TOPIC, QosSpec
 
 
 class MessageTypeNotInstalledError(LookupError):
@@ -77,3 +82,30 @@ def qos_profile(
         ),
         durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
     )
+
+
+class MatchReport:
+    """How many writers a node's readers of contract topics have matched, per topic, published
+    latched on :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC` when that changes.
+
+    Args:
+        node: the node whose readers these are (it publishes the report, under its name).
+
+    Attributes:
+        readers: the readers reported, by contract topic name.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.readers: dict[str, Subscription] = {}
+        self._last: dict[str, int] | None = None
+        self._pub = node.create_publisher(
+            String, READERS_MATCHED_TOPIC, qos_profile(LATCHED_QOS, role="writer")
+        )
+
+    def publish_if_changed(self) -> None:
+        matched = {topic: sub.get_publisher_count() for topic, sub in self.readers.items()}
+        if matched != self._last:
+            self._last = matched
+            report = {"node": self.node.get_name(), "matched": matched}
+            self._pub.publish(String(data=json.dumps(report)))

@@ -22,21 +22,16 @@ MARKERS = "/hdagap/markers"
 GROUND_TRUTH = "/hdagap/ground_truth"
 CLEARANCE = "/hdagap/clearance"
 
-RECORDER_MATCHED_TOPIC = "/hdagap/recorder/matched"
-"""The recorder (``std_msgs/String``, latched; JSON ``{topic: writers matched}``): how many
-writers of each recorded topic its readers have matched, published when that changes. The
-simulator starts stepping only once the recorder has matched every writer of the nodes it waits
-for (:data:`hdagap_bringup.graph.PUBLICATIONS`): a writer matched later than its history lasts
-(100 messages, under a second of a lockstep run) would lose the run's first messages to the
-recording. Not part of the recorded contract."""
-
 READERS_MATCHED_TOPIC = "/hdagap/readers_matched"
-"""Every stack node (``std_msgs/String``, latched; JSON ``{"node": name, "matched": {topic:
-writers matched}}``): how many writers each of its readers of contract topics has matched,
-published when that changes. The simulator starts stepping only once every node it waits for has
-matched the writers of the topics it reads: the nodes' writers do not wait for their readers, and
-a plan or a track table sent before its reader matched is lost to it (in lockstep the episode
-would then differ from the in-process one). Not part of the recorded contract."""
+"""Every node of the graph, the recorder too (``std_msgs/String``, latched; JSON ``{"node": name,
+"matched": {topic: writers matched}}``): how many writers each of its readers of contract topics
+has matched, published when that changes. The simulator starts stepping only once every node it
+waits for has matched the writers of the topics it reads: the nodes' writers do not wait for
+their readers, and a plan or a track table sent before its reader matched is lost to it (in
+lockstep the episode would then differ from the in-process one). Likewise the recorder must have
+matched every writer of those nodes (:data:`hdagap_bringup.graph.PUBLICATIONS`): a writer
+matched later than its history lasts (100 messages, under a second of a lockstep run) would lose
+the run's first messages to the recording. Not part of the recorded contract."""
 
 FRAME_MAP = "map"
 FRAME_ODOM = "odom"

@@ -61,7 +61,6 @@ from hdagap_msgs_py.topics import (
     LATCHED_QOS,
     ODOM,
     READERS_MATCHED_TOPIC,
-    RECORDER_MATCHED_TOPIC,
     RELIABLE_QOS,
     SCAN,
 )
@@ -113,9 +112,6 @@ class SimNode(GraphNode):
             self.on_readers_matched,
             replace(LATCHED_QOS, depth=len(NODES)),
         )
-        self.recorder_matched: dict[str, int] | None = None
-        if "recorder" in self.expected_nodes:
-            self.subscribe(String, RECORDER_MATCHED_TOPIC, self.on_recorder_matched, LATCHED_QOS)
 
         self.cmd: VelocityCommand = STOP
         self.cmd_received_wall = -float("inf")
@@ -163,9 +159,6 @@ class SimNode(GraphNode):
         self.readers_matched[str(report["node"])] = {
             str(k): int(v) for k, v in report["matched"].items()
         }
-
-    def on_recorder_matched(self, msg: String) -> None:
-        self.recorder_matched = {str(k): int(v) for k, v in json.loads(msg.data).items()}
 
     def on_planner_done(self, msg: Clock) -> None:
         self.planner_done_ns = max(self.planner_done_ns, codecs.decode_clock(msg))
@@ -258,7 +251,9 @@ class SimNode(GraphNode):
         """What the recorder (if expected) has not matched yet of the graph's writers."""
         if "recorder" not in self.expected_nodes:
             return []
-        return unmatched_writers(self.recorder_matched, self.expected_nodes, self.own_topics())
+        return unmatched_writers(
+            self.readers_matched.get("recorder"), self.expected_nodes, self.own_topics()
+        )
 
     def own_topics(self) -> list[str]:
         """The contract topics the simulator writes (one writer each)."""

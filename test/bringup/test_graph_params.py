@@ -344,7 +344,7 @@ def test_the_simulator_waits_until_the_recorder_matched_every_writer_of_the_grap
         ("/clock", "/odom", "/scan", "/goal_pose", "/hdagap/tracks", "/hdagap/plan"), 1
     ) | {"/hdagap/safe_distances": 1, "/cmd_vel": 2, "/hdagap/markers": 0}
     assert graph.unmatched_writers(None, nodes, own) == [
-        "the recorder's report on /hdagap/recorder/matched"
+        "the recorder's report on /hdagap/readers_matched"
     ]
     # More writers than the graph's own (the orchestrator's /cmd_vel) and an optional one absent
     # (no markers) are fine.

@@ -118,7 +118,7 @@ node.destroy_node()
 rclpy.shutdown()
 """
 
-# Follows the recorder's reports on /hdagap/recorder/matched while it creates writers on
+# Follows the recorder's reports on /hdagap/readers_matched while it creates writers on
 # /hdagap/tracks and /cmd_vel, then destroys the tracks writer; prints each report it waited for.
 MATCH_FOLLOWER = r"""
 import json, sys, time
@@ -128,13 +128,17 @@ from geometry_msgs.msg import Twist
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from hdagap_bringup.ros_types import qos_profile
-from hdagap_msgs_py.topics import LATCHED_QOS, RECORDER_MATCHED_TOPIC, TOPICS_BY_NAME
+from hdagap_msgs_py.topics import LATCHED_QOS, READERS_MATCHED_TOPIC, TOPICS_BY_NAME
 
 rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
 node = rclpy.create_node("match_follower")
 reports = []
-node.create_subscription(String, RECORDER_MATCHED_TOPIC,
-                         lambda m: reports.append(json.loads(m.data)), qos_profile(LATCHED_QOS))
+def on_report(m):
+    report = json.loads(m.data)
+    if report["node"] == "recorder":
+        reports.append(report["matched"])
+
+node.create_subscription(String, READERS_MATCHED_TOPIC, on_report, qos_profile(LATCHED_QOS))
 
 def wait_for(wanted):
     deadline = time.monotonic() + 20
