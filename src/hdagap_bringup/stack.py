@@ -171,6 +171,8 @@ def _human_profile() -> StackParams:
             escape=replace(
                 paper.ssa.escape,
                 clear_m=collision_m + 0.3,
+                # People walking at the robot close at metres per second: 4 s is ample.
+                horizon_s=4.0,
                 anticipation_s=2.0,
                 switch_fraction=0.0,
             ),

@@ -62,7 +62,10 @@ class EscapeParams:
 
     Attributes:
         enabled: use the escape reference on infeasible SSA steps.
-        horizon_s: how far ahead clearances are predicted, s.
+        horizon_s: how far ahead clearances are predicted, s. At the paper's scale agents
+            close in on a robot driving away from them at as little as a centimetre per second:
+            one 0.13 m away reaches it about 7 s later, while over 4 s it still looks 0.07 m
+            off. 8 s covers such approaches (paper-50 episodes 50 and 56 of ``--seed 0``).
         n_headings: headings scored, evenly spaced over the full circle.
         n_samples: time samples over the horizon.
         clear_m: a predicted clearance (centre distance) at least this large counts as escaped;
@@ -81,7 +84,7 @@ class EscapeParams:
     """
 
     enabled: bool = True
-    horizon_s: float = 4.0
+    horizon_s: float = 8.0
     n_headings: int = 36
     n_samples: int = 20
     clear_m: float = 0.1

@@ -104,6 +104,30 @@ def test_overtaking_agent_is_escaped_sideways() -> None:
     assert float(np.hypot(*v)) == pytest.approx(0.02)
 
 
+def test_horizon_sees_an_agent_that_closes_slowly() -> None:
+    # paper-50 --seed 0 episode 50, 6 s before its collision (positions relative to the robot,
+    # which drives south at full speed): the agent 0.133 m to the west closes at 1.8 cm/s and
+    # reaches the collision distance (0.05 m) about 7 s later if the robot keeps going, while
+    # over the next 4 s it stays 0.069 m away, more than along any other heading.
+    state = RobotState(0.0, 0.0, -math.pi / 2, 0.02, 0.0)
+    agents_xy = np.array([[-0.061, 0.055], [0.088, -0.037], [-0.133, 0.006], [-0.052, 0.186]])
+    agents_vel = np.array([[0.010, -0.016], [-0.015, 0.020], [0.0176, -0.0141], [0.010, 0.010]])
+    args = {"v_max_mps": 0.02, "turn_rate_radps": 2.0}
+
+    def closest_approach_12_s(params: EscapeParams) -> float:
+        v, _, _ = escape_velocity(
+            state, agents_xy, agents_vel, np.array([0.0, -1.0]), params, **args
+        )
+        heading = np.array([math.atan2(v[1], v[0])])
+        return predicted_clearance(
+            state, heading, agents_xy, agents_vel, horizon_s=12.0, n_samples=1201, **args
+        )[0]
+
+    collision_distance_m = 0.05
+    assert closest_approach_12_s(replace(EscapeParams(), horizon_s=4.0)) < collision_distance_m
+    assert closest_approach_12_s(EscapeParams()) > collision_distance_m
+
+
 def _closed_loop_min_distance(
     controller: SafetyController,
     model: UnicycleModel,

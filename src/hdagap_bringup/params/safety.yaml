@@ -20,7 +20,7 @@ safety:
       eta: 0.5
       escape:
         enabled: true
-        horizon_s: 4.0
+        horizon_s: 8.0
         n_headings: 36
         n_samples: 20
         clear_m: 0.1
