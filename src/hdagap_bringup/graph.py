@@ -126,6 +126,16 @@ PUBLICATIONS: dict[str, tuple[str, ...]] = {
 ``/hdagap/markers`` aside; the simulator knows its own writers)."""
 
 
+def expected_writers(nodes: Iterable[str], own_topics: Iterable[str]) -> dict[str, int]:
+    """How many writers each topic has once ``nodes`` are up (the writers of
+    :data:`PUBLICATIONS`) beside the caller, which writes ``own_topics`` (one writer each)."""
+    writers = dict.fromkeys(own_topics, 1)
+    for name in nodes:
+        for topic in PUBLICATIONS.get(name, ()):
+            writers[topic] = writers.get(topic, 0) + 1
+    return writers
+
+
 def unmatched_readers(
     reports: Mapping[str, Mapping[str, int]],
     nodes: Iterable[str],
@@ -138,7 +148,8 @@ def unmatched_readers(
         reports: per node, its last report on
             :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC` (writers matched per topic read).
         nodes: the nodes that should be up; each brings the writers of :data:`PUBLICATIONS` and
-            the readers of :data:`SUBSCRIPTIONS` (the recorder reports on its own topic).
+            the readers of :data:`SUBSCRIPTIONS` (the recorder, which reads every topic, is
+            checked by :func:`unmatched_writers`).
         own_topics: the topics the caller itself writes (one writer each).
 
     Returns:
@@ -147,10 +158,7 @@ def unmatched_readers(
         missing.
     """
     nodes = tuple(nodes)
-    writers = dict.fromkeys(own_topics, 1)
-    for name in nodes:
-        for topic in PUBLICATIONS.get(name, ()):
-            writers[topic] = writers.get(topic, 0) + 1
+    writers = expected_writers(nodes, own_topics)
     missing = []
     for name in nodes:
         if name == "recorder" or name not in SUBSCRIPTIONS:
@@ -187,10 +195,7 @@ def unmatched_writers(
     """
     if recorder_matched is None:
         return [f"the recorder's report on {READERS_MATCHED_TOPIC}"]
-    writers = dict.fromkeys(own_topics, 1)
-    for name in nodes:
-        for topic in PUBLICATIONS.get(name, ()):
-            writers[topic] = writers.get(topic, 0) + 1
+    writers = expected_writers(nodes, own_topics)
     return [
         f"{n - recorder_matched[topic]} writer(s) of {topic} not matched by the recorder"
         for topic, n in writers.items()
