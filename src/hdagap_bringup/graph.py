@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from hdagap_bringup.scheduling import SCHEDULING_POLICIES
 from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
 from hdagap_msgs_py.topics import (
@@ -363,6 +364,7 @@ SIM_RUNTIME: FlatParams = {
     "lockstep_timeout_s": 30.0,
     "cmd_timeout_s": 0.5,
     "publish_ground_truth": True,
+    "scheduling": "normal",
 }
 """Simulator runtime: ``wait_for_nodes`` is a comma-separated list of node names that must be
 up before the first step; ``real_time_factor`` paces the steps unless ``lockstep``."""
@@ -371,21 +373,26 @@ GOAL_PARAMS: FlatParams = {"goal_source": "topic", "goal_x_m": 0.0, "goal_y_m": 
 """``goal_source``: ``topic`` (``/goal_pose``, latched) or ``parameter`` (``goal_x_m``,
 ``goal_y_m`` in ``odom``; a later ``/goal_pose`` still replaces it)."""
 
-TRACKING_RUNTIME: FlatParams = {"odom_wait_s": 0.05, "stats_file": ""}
-UNCERTAINTY_RUNTIME: FlatParams = {"stats_file": ""}
+TRACKING_RUNTIME: FlatParams = {"odom_wait_s": 0.05, "stats_file": "", "scheduling": "normal"}
+UNCERTAINTY_RUNTIME: FlatParams = {"stats_file": "", "scheduling": "idle"}
 PLANNER_RUNTIME: FlatParams = {
     "lockstep": False,
     "publish_markers": True,
     "odom_wait_s": 0.05,
     "stats_file": "",
+    "scheduling": "idle",
     **GOAL_PARAMS,
 }
+"""``scheduling`` (every node): the Linux scheduling policy of the node's process, ``normal``,
+``batch`` or ``idle`` (:mod:`hdagap_bringup.scheduling`). The uncertainty node and the planner
+default to ``idle``, so that they never hold up the scan -> ``/cmd_vel`` path."""
 SAFETY_RUNTIME: FlatParams = {
     "publish_stamped_cmd": False,
     "use_ssa": True,
     "control_period_s": 0.1,
     "odom_wait_s": 0.05,
     "stats_file": "",
+    "scheduling": "normal",
     **GOAL_PARAMS,
 }
 """``control_period_s`` is the step SSA assumes between two commands. The ``staleness.*``
@@ -545,6 +552,12 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
                 raise ParameterError(node, name, f"must be > 0, got {flat[name]}")
     if "odom_wait_s" in flat and number(flat, "odom_wait_s", node) < 0:
         raise ParameterError(node, "odom_wait_s", f"must be >= 0, got {flat['odom_wait_s']}")
+    if "scheduling" in flat and flat["scheduling"] not in SCHEDULING_POLICIES:
+        raise ParameterError(
+            node,
+            "scheduling",
+            f"must be one of {', '.join(SCHEDULING_POLICIES)}, got {flat['scheduling']!r}",
+        )
 
 
 def check_graph(params: Mapping[str, Mapping[str, Value]], lockstep: bool) -> None:

@@ -47,6 +47,7 @@ from hdagap_bringup.graph import (
     number,
 )
 from hdagap_bringup.ros_types import MatchReport, qos_profile
+from hdagap_bringup.scheduling import apply_process_scheduling
 from hdagap_msgs_py.topics import (
     RELIABLE_QOS,
     TOPICS_BY_NAME,
@@ -152,12 +153,23 @@ class GraphNode(Node):
                 raise ParameterError(name, pname, str(err)) from None
             self.params[pname] = _plain(param.value)
         check_node(name, self.params)
+        self._apply_scheduling()
         self.exit_code: int | None = None
         self.rejected_tables = 0
         self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
         self._stats_due = time.monotonic() + STATS_PERIOD_S
         self._match_report = MatchReport(self)
         self._match_check_due = 0.0
+
+    def _apply_scheduling(self) -> None:
+        """The process's CPU scheduling policy, from the ``scheduling`` parameter (if any)."""
+        policy = self.params.get("scheduling")
+        if not isinstance(policy, str) or policy == "normal":
+            return
+        if apply_process_scheduling(policy):
+            self.get_logger().info(f"scheduling: {policy} (all threads of the process)")
+        else:
+            self.get_logger().warn(f"scheduling {policy!r} is not supported here: left normal")
 
     def reject(self, why: str) -> None:
         """Drop a message that is not what its topic carries: counted in ``rejected_tables``,

@@ -37,6 +37,10 @@ BAD_FILES = {
         "tracking:\n  ros__parameters:\n    detector: {agent_radius_m: -0.05}\n",
         "detector.agent_radius_m",
     ),
+    "unknown scheduling policy": (
+        "planner:\n  ros__parameters: {scheduling: realtime}\n",
+        "scheduling",
+    ),
     "zero rate": ("safety:\n  ros__parameters: {control_period_s: 0.0}\n", "control_period_s"),
     "NaN": ("safety:\n  ros__parameters:\n    ssa: {d_min_m: .nan}\n", "ssa.d_min_m"),
     "NaN in a list": (

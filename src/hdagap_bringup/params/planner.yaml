@@ -44,6 +44,7 @@ planner:
     publish_markers: true
     odom_wait_s: 0.05
     stats_file: ''
+    scheduling: idle
     goal_source: topic
     goal_x_m: 0.0
     goal_y_m: 0.0

@@ -37,6 +37,7 @@ safety:
     control_period_s: 0.1
     odom_wait_s: 0.05
     stats_file: ''
+    scheduling: normal
     goal_source: topic
     goal_x_m: 0.0
     goal_y_m: 0.0

@@ -50,3 +50,4 @@ sim:
     lockstep_timeout_s: 30.0
     cmd_timeout_s: 0.5
     publish_ground_truth: true
+    scheduling: normal

@@ -34,3 +34,4 @@ tracking:
       visibility_margin_m: 0.025
     odom_wait_s: 0.05
     stats_file: ''
+    scheduling: normal

@@ -12,3 +12,4 @@ uncertainty:
       d_safe_max_m: 0.12
       process_noise_q_m2ps3: 1.0e-05
     stats_file: ''
+    scheduling: idle
