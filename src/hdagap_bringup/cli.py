@@ -67,7 +67,10 @@ from hdagap_sim.world import episode_crossing
 
 EXIT_BAD_CONFIG = 2
 EXIT_NODE_FAILED = 3
-DEFAULT_RATE = 10.0
+DEFAULT_RATE = 5.0
+"""Real-time factor of ``run``: what a 2-core machine keeps up with while recording. At 10 the
+stack there fell behind the clock (lockstep, it manages ~110-140 steps/s): the safety node
+braked on stale input in 1-4 % of the steps, and 2 runs of 8 ended braked in the crowd, hit."""
 LOCKSTEP_ODOM_WAIT_S = 60.0
 
 
@@ -274,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_RATE,
         help=(
             f"real-time factor of the simulation (default {DEFAULT_RATE:g}: paper-20's ~110-170 s "
-            "of simulated time take ~11-17 s)"
+            "of simulated time take ~22-34 s)"
         ),
     )
     run.add_argument(
