@@ -383,9 +383,10 @@ PLANNER_RUNTIME: FlatParams = {
     "scheduling": "idle",
     **GOAL_PARAMS,
 }
-"""``scheduling`` (every node): the Linux scheduling policy of the node's process, ``normal``,
-``batch`` or ``idle`` (:mod:`hdagap_bringup.scheduling`). The uncertainty node and the planner
-default to ``idle``, so that they never hold up the scan -> ``/cmd_vel`` path."""
+"""``scheduling`` (the simulator and every stack node): the Linux scheduling policy of the
+process, ``normal``, ``batch`` or ``idle`` (:mod:`hdagap_bringup.scheduling`). The uncertainty
+node and the planner default to ``idle``, so that they never hold up the scan -> ``/cmd_vel``
+path."""
 SAFETY_RUNTIME: FlatParams = {
     "publish_stamped_cmd": False,
     "use_ssa": True,
