@@ -153,7 +153,6 @@ class GraphNode(Node):
                 raise ParameterError(name, pname, str(err)) from None
             self.params[pname] = _plain(param.value)
         check_node(name, self.params)
-        self._apply_scheduling()
         self.exit_code: int | None = None
         self.rejected_tables = 0
         self._stats_pub = self.create_publisher(String, STATS_TOPIC, qos_profile(RELIABLE_QOS))
@@ -161,8 +160,12 @@ class GraphNode(Node):
         self._match_report = MatchReport(self)
         self._match_check_due = 0.0
 
-    def _apply_scheduling(self) -> None:
-        """The process's CPU scheduling policy, from the ``scheduling`` parameter (if any)."""
+    def apply_scheduling(self) -> None:
+        """Put the whole process under the ``scheduling`` parameter's policy (if it has one).
+
+        :func:`run_node` calls it: the process is the node's own then. A node created inside
+        another program (a test, a benchmark) leaves that program's scheduling alone.
+        """
         policy = self.params.get("scheduling")
         if not isinstance(policy, str) or policy == "normal":
             return
@@ -265,6 +268,7 @@ def run_node(factory: Callable[[], GraphNode], argv: list[str] | None = None) ->
         except ParameterError as err:
             print(f"error: {err}", file=sys.stderr)
             return EXIT_BAD_CONFIG
+        node.apply_scheduling()
         executor.add_node(node)
         while not stop.is_set and node.exit_code is None:
             # One callback (or none, at the time-out) per turn: the executor hands events over

@@ -60,19 +60,23 @@ def test_every_thread_takes_the_policy_and_later_threads_inherit_it() -> None:
     assert result["policies"] == [result["idle"]] * 5
 
 
-@pytest.mark.parametrize("policy", ["normal", "batch"])
-def test_other_policies(policy: str) -> None:
+def test_batch_and_normal_which_leaves_the_process_as_it_is() -> None:
     result = _run(
-        f"""
+        """
         import json, os
         from hdagap_bringup.scheduling import apply_process_scheduling, thread_policies
-        applied = apply_process_scheduling({policy!r})
-        policies = sorted(set(thread_policies().values()))
-        print(json.dumps({{"applied": applied, "policies": policies}}))
+        applied = [apply_process_scheduling("batch")]
+        after_batch = sorted(set(thread_policies().values()))
+        applied.append(apply_process_scheduling("normal"))
+        after_normal = sorted(set(thread_policies().values()))
+        print(json.dumps({"applied": applied, "batch": after_batch, "normal": after_normal}))
         """
     )
-    expected = {"normal": os.SCHED_OTHER, "batch": os.SCHED_BATCH}[policy]
-    assert result == {"applied": True, "policies": [expected]}
+    assert result == {
+        "applied": [True, True],
+        "batch": [os.SCHED_BATCH],
+        "normal": [os.SCHED_BATCH],
+    }
 
 
 def test_an_unknown_policy_is_refused_before_anything_changes() -> None:
@@ -95,26 +99,37 @@ def test_planning_runs_idle_and_the_control_path_normal_by_default() -> None:
     assert set(defaults.values()) - {None} <= set(SCHEDULING_POLICIES)
 
 
-def test_a_node_applies_its_scheduling_parameter(ros_env: dict[str, str]) -> None:
-    """The real node start-up path: parameters declared, then the policy on every thread,
-    the DDS threads of the participant included (the tracking node defaults to normal)."""
+def test_a_node_process_applies_its_scheduling_parameter(ros_env: dict[str, str]) -> None:
+    """The node process's start-up path (:func:`run_node`): parameters declared, then the
+    policy on every thread, the participant's DDS threads included. The tracking node defaults
+    to ``normal``; creating the node leaves the process as it was (run_node applies the policy)."""
     result = _run(
         """
-        import json, os, sys
+        import json, os
         import rclpy
         from hdagap_bringup.graph import default_parameters
-        from hdagap_bringup.node_runtime import GraphNode
+        from hdagap_bringup.node_runtime import GraphNode, run_node
         from hdagap_bringup.scheduling import thread_policies
-        rclpy.init(args=["x", "--ros-args", "-p", "scheduling:=idle"])
-        before = len(thread_policies())
-        node = GraphNode("tracking", default_parameters("tracking"))
-        policies = thread_policies()
-        node.destroy_node()
-        rclpy.shutdown()
-        print(json.dumps({"threads": len(policies), "before": before,
-                          "policies": sorted(set(policies.values())), "idle": os.SCHED_IDLE}))
+
+        seen = {"before": sorted(set(thread_policies().values()))}
+
+        class Probe(GraphNode):
+            def __init__(self):
+                super().__init__("tracking", default_parameters("tracking"))
+                seen["at_creation"] = sorted(set(thread_policies().values()))
+
+            def poll(self):
+                if self.exit_code is None:
+                    seen["threads"] = len(thread_policies())
+                    seen["running"] = sorted(set(thread_policies().values()))
+                    self.exit_code = 0
+
+        code = run_node(Probe, ["probe", "--ros-args", "-p", "scheduling:=idle"])
+        print(json.dumps({"code": code, **seen, "idle": os.SCHED_IDLE}))
         """,
         env=ros_env,
     )
-    assert result["threads"] > result["before"]  # the participant's threads exist by then
-    assert result["policies"] == [result["idle"]]
+    assert result["code"] == 0
+    assert result["at_creation"] == result["before"]
+    assert result["threads"] > 1  # the participant's threads exist by then
+    assert result["running"] == [result["idle"]]
