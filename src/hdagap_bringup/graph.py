@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from hdagap_bringup.scheduling import SCHEDULING_POLICIES
+from hdagap_bringup.scheduling import CPU_AFFINITIES, SCHEDULING_POLICIES
 from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
 from hdagap_msgs_py.topics import (
@@ -365,6 +365,7 @@ SIM_RUNTIME: FlatParams = {
     "cmd_timeout_s": 0.5,
     "publish_ground_truth": True,
     "scheduling": "normal",
+    "cpu_affinity": "control",
 }
 """Simulator runtime: ``wait_for_nodes`` is a comma-separated list of node names that must be
 up before the first step; ``real_time_factor`` paces the steps unless ``lockstep``."""
@@ -373,20 +374,31 @@ GOAL_PARAMS: FlatParams = {"goal_source": "topic", "goal_x_m": 0.0, "goal_y_m": 
 """``goal_source``: ``topic`` (``/goal_pose``, latched) or ``parameter`` (``goal_x_m``,
 ``goal_y_m`` in ``odom``; a later ``/goal_pose`` still replaces it)."""
 
-TRACKING_RUNTIME: FlatParams = {"odom_wait_s": 0.05, "stats_file": "", "scheduling": "normal"}
-UNCERTAINTY_RUNTIME: FlatParams = {"stats_file": "", "scheduling": "idle"}
+TRACKING_RUNTIME: FlatParams = {
+    "odom_wait_s": 0.05,
+    "stats_file": "",
+    "scheduling": "normal",
+    "cpu_affinity": "control",
+}
+UNCERTAINTY_RUNTIME: FlatParams = {
+    "stats_file": "",
+    "scheduling": "idle",
+    "cpu_affinity": "planning",
+}
 PLANNER_RUNTIME: FlatParams = {
     "lockstep": False,
     "publish_markers": True,
     "odom_wait_s": 0.05,
     "stats_file": "",
     "scheduling": "idle",
+    "cpu_affinity": "planning",
     **GOAL_PARAMS,
 }
-"""``scheduling`` (the simulator and every stack node): the Linux scheduling policy of the
-process, ``normal``, ``batch`` or ``idle`` (:mod:`hdagap_bringup.scheduling`). The uncertainty
-node and the planner default to ``idle``, so that they never hold up the scan -> ``/cmd_vel``
-path."""
+"""``scheduling`` and ``cpu_affinity`` (the simulator and every stack node): the Linux
+scheduling policy of the process, ``normal``, ``batch`` or ``idle``, and the CPUs it runs on,
+``control``, ``planning`` or ``any`` (:mod:`hdagap_bringup.scheduling`). The uncertainty node
+and the planner default to ``idle`` on the ``planning`` CPUs, so that they never hold up the
+scan -> ``/cmd_vel`` path, which keeps a core of its own."""
 SAFETY_RUNTIME: FlatParams = {
     "publish_stamped_cmd": False,
     "use_ssa": True,
@@ -394,6 +406,7 @@ SAFETY_RUNTIME: FlatParams = {
     "odom_wait_s": 0.05,
     "stats_file": "",
     "scheduling": "normal",
+    "cpu_affinity": "control",
     **GOAL_PARAMS,
 }
 """``control_period_s`` is the step SSA assumes between two commands. The ``staleness.*``
@@ -553,12 +566,11 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
                 raise ParameterError(node, name, f"must be > 0, got {flat[name]}")
     if "odom_wait_s" in flat and number(flat, "odom_wait_s", node) < 0:
         raise ParameterError(node, "odom_wait_s", f"must be >= 0, got {flat['odom_wait_s']}")
-    if "scheduling" in flat and flat["scheduling"] not in SCHEDULING_POLICIES:
-        raise ParameterError(
-            node,
-            "scheduling",
-            f"must be one of {', '.join(SCHEDULING_POLICIES)}, got {flat['scheduling']!r}",
-        )
+    for name, allowed in (("scheduling", SCHEDULING_POLICIES), ("cpu_affinity", CPU_AFFINITIES)):
+        if name in flat and flat[name] not in allowed:
+            raise ParameterError(
+                node, name, f"must be one of {', '.join(allowed)}, got {flat[name]!r}"
+            )
 
 
 def check_graph(params: Mapping[str, Mapping[str, Value]], lockstep: bool) -> None:

@@ -47,7 +47,7 @@ from hdagap_bringup.graph import (
     number,
 )
 from hdagap_bringup.ros_types import MatchReport, qos_profile
-from hdagap_bringup.scheduling import apply_process_scheduling
+from hdagap_bringup.scheduling import apply_process_affinity, apply_process_scheduling
 from hdagap_msgs_py.topics import (
     RELIABLE_QOS,
     TOPICS_BY_NAME,
@@ -161,18 +161,26 @@ class GraphNode(Node):
         self._match_check_due = 0.0
 
     def apply_scheduling(self) -> None:
-        """Put the whole process under the ``scheduling`` parameter's policy (if it has one).
+        """Put the whole process under the ``scheduling`` policy and on the ``cpu_affinity``
+        CPUs of its parameters (where it has them).
 
         :func:`run_node` calls it: the process is the node's own then. A node created inside
         another program (a test, a benchmark) leaves that program's scheduling alone.
         """
         policy = self.params.get("scheduling")
-        if not isinstance(policy, str) or policy == "normal":
-            return
-        if apply_process_scheduling(policy):
-            self.get_logger().info(f"scheduling: {policy} (all threads of the process)")
-        else:
-            self.get_logger().warn(f"scheduling {policy!r} is not supported here: left normal")
+        if isinstance(policy, str) and policy != "normal":
+            if apply_process_scheduling(policy):
+                self.get_logger().info(f"scheduling: {policy} (all threads of the process)")
+            else:
+                self.get_logger().warn(f"scheduling {policy!r} is not supported here: left normal")
+        affinity = self.params.get("cpu_affinity")
+        if isinstance(affinity, str) and affinity != "any":
+            cpus = apply_process_affinity(affinity)
+            if cpus is None:
+                self.get_logger().warn(f"cpu_affinity {affinity!r} is not supported here: left any")
+            else:
+                listed = ",".join(str(c) for c in sorted(cpus))
+                self.get_logger().info(f"cpu_affinity: {affinity}, CPUs {listed}")
 
     def reject(self, why: str) -> None:
         """Drop a message that is not what its topic carries: counted in ``rejected_tables``,

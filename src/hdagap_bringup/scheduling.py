@@ -16,8 +16,21 @@ start-up (the DDS threads already exist then; threads started later inherit the 
   on a machine kept busy by other work they slow down instead (their plans then go stale and
   the safety node brakes, :mod:`hdagap_safety.staleness`).
 
-Lowering a process's priority needs no privileges. On a system without these policies (not
-Linux) the request is not applied and the caller says so.
+Each node's ``cpu_affinity`` parameter keeps the two paths on separate cores:
+
+* ``control`` (the simulator, tracking, safety): the last CPU the process may use. The scan,
+  the track table and the command pass from one of these processes to the next, one at a time,
+  so one core serves them, and it then holds their code and data in its caches: run cold,
+  after the planner has had the core, the same Python call took several times longer;
+* ``planning`` (uncertainty, planner): the other CPUs;
+* ``any``: left as it is (also what both sets become with a single CPU).
+
+On the 2-core machine the control path then measured p50 2.8-3.9 ms against 4.5-5.0 ms in
+alternating lockstep runs. On a machine kept busy by other work a pinned process cannot move
+to a free core: set ``cpu_affinity: any`` there.
+
+Lowering a process's priority and narrowing its CPUs need no privileges. On a system without
+these calls (not Linux) the request is not applied and the caller says so.
 """
 
 from __future__ import annotations
@@ -26,6 +39,9 @@ import os
 
 SCHEDULING_POLICIES = ("normal", "batch", "idle")
 """Values of a node's ``scheduling`` parameter."""
+
+CPU_AFFINITIES = ("control", "planning", "any")
+"""Values of a node's ``cpu_affinity`` parameter."""
 
 
 def _policy_number(policy: str) -> int | None:
@@ -64,6 +80,65 @@ def apply_process_scheduling(policy: str) -> bool:
         except ProcessLookupError:  # the thread ended meanwhile
             continue
     return True
+
+
+def affinity_cpus(affinity: str, available: set[int]) -> set[int]:
+    """The CPUs of an affinity (one of :data:`CPU_AFFINITIES`) among the ``available`` ones.
+
+    ``control`` is the highest available CPU, ``planning`` the others; with one CPU (or
+    ``any``) both are all of them.
+
+    Raises:
+        ValueError: ``affinity`` is not one of :data:`CPU_AFFINITIES`, or nothing is available.
+    """
+    if affinity not in CPU_AFFINITIES:
+        raise ValueError(
+            f"cpu_affinity must be one of {', '.join(CPU_AFFINITIES)}, got {affinity!r}"
+        )
+    if not available:
+        raise ValueError("no CPU available")
+    if affinity == "any" or len(available) == 1:
+        return set(available)
+    control = max(available)
+    return {control} if affinity == "control" else set(available) - {control}
+
+
+def apply_process_affinity(affinity: str) -> set[int] | None:
+    """Keep every thread of this process on the CPUs of ``affinity`` (see :func:`affinity_cpus`;
+    the available CPUs are this thread's current ones).
+
+    Returns:
+        The CPUs now used, or ``None`` where the system cannot pin threads.
+
+    Raises:
+        ValueError: ``affinity`` is not one of :data:`CPU_AFFINITIES`.
+    """
+    if affinity not in CPU_AFFINITIES:
+        raise ValueError(
+            f"cpu_affinity must be one of {', '.join(CPU_AFFINITIES)}, got {affinity!r}"
+        )
+    if not hasattr(os, "sched_setaffinity") or not os.path.isdir("/proc/self/task"):
+        return None
+    cpus = affinity_cpus(affinity, os.sched_getaffinity(0))
+    if affinity != "any":
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except ProcessLookupError:  # the thread ended meanwhile
+                continue
+    return cpus
+
+
+def thread_affinities(pid: int | None = None) -> dict[int, set[int]]:
+    """The CPUs each thread of a process (default: this one) may run on, from ``/proc``."""
+    root = f"/proc/{'self' if pid is None else pid}/task"
+    affinities = {}
+    for tid in os.listdir(root):
+        try:
+            affinities[int(tid)] = os.sched_getaffinity(int(tid))
+        except ProcessLookupError:
+            continue
+    return affinities
 
 
 def thread_policies(pid: int | None = None) -> dict[int, int]:

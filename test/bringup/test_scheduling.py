@@ -15,7 +15,13 @@ import textwrap
 import pytest
 
 from hdagap_bringup import graph
-from hdagap_bringup.scheduling import SCHEDULING_POLICIES, apply_process_scheduling
+from hdagap_bringup.scheduling import (
+    CPU_AFFINITIES,
+    SCHEDULING_POLICIES,
+    affinity_cpus,
+    apply_process_affinity,
+    apply_process_scheduling,
+)
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "SCHED_IDLE") or not os.path.isdir("/proc/self/task"),
@@ -79,24 +85,74 @@ def test_batch_and_normal_which_leaves_the_process_as_it_is() -> None:
     }
 
 
-def test_an_unknown_policy_is_refused_before_anything_changes() -> None:
+def test_an_unknown_policy_or_affinity_is_refused_before_anything_changes() -> None:
     with pytest.raises(ValueError, match="realtime"):
         apply_process_scheduling("realtime")
+    with pytest.raises(ValueError, match="gpu"):
+        apply_process_affinity("gpu")
     with pytest.raises(graph.ParameterError, match="scheduling"):
         graph.check_node("planner", {**graph.default_parameters("planner"), "scheduling": "fast"})
+    with pytest.raises(graph.ParameterError, match="cpu_affinity"):
+        graph.check_node("safety", {**graph.default_parameters("safety"), "cpu_affinity": "0"})
 
 
-def test_planning_runs_idle_and_the_control_path_normal_by_default() -> None:
-    defaults = {node: graph.default_parameters(node).get("scheduling") for node in graph.NODES}
-    assert defaults == {
-        "sim": "normal",
-        "tracking": "normal",
-        "uncertainty": "idle",
-        "planner": "idle",
-        "safety": "normal",
-        "recorder": None,
+@pytest.mark.parametrize(
+    ("available", "control", "planning"),
+    [
+        ({0, 1}, {1}, {0}),
+        (set(range(8)), {7}, set(range(7))),
+        ({2, 5}, {5}, {2}),  # a process started on some CPUs only (taskset)
+        ({3}, {3}, {3}),  # one CPU: nothing to separate
+    ],
+)
+def test_the_control_path_gets_the_last_cpu_and_planning_the_others(
+    available: set[int], control: set[int], planning: set[int]
+) -> None:
+    assert affinity_cpus("control", available) == control
+    assert affinity_cpus("planning", available) == planning
+    assert affinity_cpus("any", available) == available
+    with pytest.raises(ValueError, match="no CPU"):
+        affinity_cpus("control", set())
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_every_thread_is_pinned_and_later_threads_inherit_it() -> None:
+    result = _run(
+        """
+        import json, os, threading
+        from hdagap_bringup.scheduling import apply_process_affinity, thread_affinities
+        stop = threading.Event()
+        before = threading.Thread(target=stop.wait)
+        before.start()
+        available = sorted(os.sched_getaffinity(0))
+        cpus = apply_process_affinity("planning")
+        later = threading.Thread(target=stop.wait)
+        later.start()
+        seen = sorted({tuple(sorted(c)) for c in thread_affinities().values()})
+        stop.set()
+        print(json.dumps({"available": available, "cpus": sorted(cpus), "seen": seen}))
+        """
+    )
+    assert result["cpus"] == result["available"][:-1]
+    assert result["seen"] == [result["cpus"]]  # main thread, one before, one after
+
+
+def test_planning_runs_idle_on_cpus_of_its_own_by_default() -> None:
+    defaults = {
+        node: (params.get("scheduling"), params.get("cpu_affinity"))
+        for node in graph.NODES
+        for params in [graph.default_parameters(node)]
     }
-    assert set(defaults.values()) - {None} <= set(SCHEDULING_POLICIES)
+    assert defaults == {
+        "sim": ("normal", "control"),
+        "tracking": ("normal", "control"),
+        "uncertainty": ("idle", "planning"),
+        "planner": ("idle", "planning"),
+        "safety": ("normal", "control"),
+        "recorder": (None, None),
+    }
+    assert {p for p, _ in defaults.values()} - {None} <= set(SCHEDULING_POLICIES)
+    assert {a for _, a in defaults.values()} - {None} <= set(CPU_AFFINITIES)
 
 
 def test_a_node_process_applies_its_scheduling_parameter(ros_env: dict[str, str]) -> None:
@@ -109,9 +165,12 @@ def test_a_node_process_applies_its_scheduling_parameter(ros_env: dict[str, str]
         import rclpy
         from hdagap_bringup.graph import default_parameters
         from hdagap_bringup.node_runtime import GraphNode, run_node
-        from hdagap_bringup.scheduling import thread_policies
+        from hdagap_bringup.scheduling import thread_affinities, thread_policies
 
-        seen = {"before": sorted(set(thread_policies().values()))}
+        seen = {
+            "before": sorted(set(thread_policies().values())),
+            "available": sorted(os.sched_getaffinity(0)),
+        }
 
         class Probe(GraphNode):
             def __init__(self):
@@ -122,6 +181,7 @@ def test_a_node_process_applies_its_scheduling_parameter(ros_env: dict[str, str]
                 if self.exit_code is None:
                     seen["threads"] = len(thread_policies())
                     seen["running"] = sorted(set(thread_policies().values()))
+                    seen["cpus"] = sorted({tuple(sorted(c)) for c in thread_affinities().values()})
                     self.exit_code = 0
 
         code = run_node(Probe, ["probe", "--ros-args", "-p", "scheduling:=idle"])
@@ -133,3 +193,6 @@ def test_a_node_process_applies_its_scheduling_parameter(ros_env: dict[str, str]
     assert result["at_creation"] == result["before"]
     assert result["threads"] > 1  # the participant's threads exist by then
     assert result["running"] == [result["idle"]]
+    # The tracking node's default: the control path's CPU, the last one.
+    available = result["available"]
+    assert result["cpus"] == [[available[-1]]]

@@ -45,6 +45,7 @@ planner:
     odom_wait_s: 0.05
     stats_file: ''
     scheduling: idle
+    cpu_affinity: planning
     goal_source: topic
     goal_x_m: 0.0
     goal_y_m: 0.0

@@ -38,6 +38,7 @@ safety:
     odom_wait_s: 0.05
     stats_file: ''
     scheduling: normal
+    cpu_affinity: control
     goal_source: topic
     goal_x_m: 0.0
     goal_y_m: 0.0

@@ -51,3 +51,4 @@ sim:
     cmd_timeout_s: 0.5
     publish_ground_truth: true
     scheduling: normal
+    cpu_affinity: control

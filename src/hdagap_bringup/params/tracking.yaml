@@ -35,3 +35,4 @@ tracking:
     odom_wait_s: 0.05
     stats_file: ''
     scheduling: normal
+    cpu_affinity: control

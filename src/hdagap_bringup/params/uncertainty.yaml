@@ -13,3 +13,4 @@ uncertainty:
       process_noise_q_m2ps3: 1.0e-05
     stats_file: ''
     scheduling: idle
+    cpu_affinity: planning
