@@ -36,12 +36,33 @@ these calls (not Linux) the request is not applied and the caller says so.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
 
 SCHEDULING_POLICIES = ("normal", "batch", "idle")
 """Values of a node's ``scheduling`` parameter."""
 
 CPU_AFFINITIES = ("control", "planning", "any")
 """Values of a node's ``cpu_affinity`` parameter."""
+
+
+def _per_thread(call: Callable[[int], T], pid: int | None = None) -> dict[int, T]:
+    """``call(tid)`` for every thread of a process (default: this one), by thread id; threads
+    that end meanwhile are left out."""
+    results = {}
+    for tid in map(int, os.listdir(f"/proc/{'self' if pid is None else pid}/task")):
+        try:
+            results[tid] = call(tid)
+        except ProcessLookupError:
+            continue
+    return results
+
+
+def _check(value: str, allowed: tuple[str, ...], name: str) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
 
 
 def _policy_number(policy: str) -> int | None:
@@ -61,10 +82,7 @@ def apply_process_scheduling(policy: str) -> bool:
     Raises:
         ValueError: ``policy`` is not one of :data:`SCHEDULING_POLICIES`.
     """
-    if policy not in SCHEDULING_POLICIES:
-        raise ValueError(
-            f"scheduling must be one of {', '.join(SCHEDULING_POLICIES)}, got {policy!r}"
-        )
+    _check(policy, SCHEDULING_POLICIES, "scheduling")
     if policy == "normal":
         return True
     number = _policy_number(policy)
@@ -74,11 +92,7 @@ def apply_process_scheduling(policy: str) -> bool:
         or not os.path.isdir("/proc/self/task")
     ):
         return False
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            os.sched_setscheduler(int(tid), number, os.sched_param(0))
-        except ProcessLookupError:  # the thread ended meanwhile
-            continue
+    _per_thread(lambda tid: os.sched_setscheduler(tid, number, os.sched_param(0)))
     return True
 
 
@@ -91,10 +105,7 @@ def affinity_cpus(affinity: str, available: set[int]) -> set[int]:
     Raises:
         ValueError: ``affinity`` is not one of :data:`CPU_AFFINITIES`, or nothing is available.
     """
-    if affinity not in CPU_AFFINITIES:
-        raise ValueError(
-            f"cpu_affinity must be one of {', '.join(CPU_AFFINITIES)}, got {affinity!r}"
-        )
+    _check(affinity, CPU_AFFINITIES, "cpu_affinity")
     if not available:
         raise ValueError("no CPU available")
     if affinity == "any" or len(available) == 1:
@@ -113,42 +124,21 @@ def apply_process_affinity(affinity: str) -> set[int] | None:
     Raises:
         ValueError: ``affinity`` is not one of :data:`CPU_AFFINITIES`.
     """
-    if affinity not in CPU_AFFINITIES:
-        raise ValueError(
-            f"cpu_affinity must be one of {', '.join(CPU_AFFINITIES)}, got {affinity!r}"
-        )
+    _check(affinity, CPU_AFFINITIES, "cpu_affinity")
     if not hasattr(os, "sched_setaffinity") or not os.path.isdir("/proc/self/task"):
         return None
     cpus = affinity_cpus(affinity, os.sched_getaffinity(0))
     if affinity != "any":
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setaffinity(int(tid), cpus)
-            except ProcessLookupError:  # the thread ended meanwhile
-                continue
+        _per_thread(lambda tid: os.sched_setaffinity(tid, cpus))
     return cpus
 
 
 def thread_affinities(pid: int | None = None) -> dict[int, set[int]]:
     """The CPUs each thread of a process (default: this one) may run on, from ``/proc``."""
-    root = f"/proc/{'self' if pid is None else pid}/task"
-    affinities = {}
-    for tid in os.listdir(root):
-        try:
-            affinities[int(tid)] = os.sched_getaffinity(int(tid))
-        except ProcessLookupError:
-            continue
-    return affinities
+    return _per_thread(os.sched_getaffinity, pid)
 
 
 def thread_policies(pid: int | None = None) -> dict[int, int]:
     """The scheduling policy (an ``os.SCHED_*`` number) of each thread of a process (default:
     this one), from ``/proc``."""
-    root = f"/proc/{'self' if pid is None else pid}/task"
-    policies = {}
-    for tid in os.listdir(root):
-        try:
-            policies[int(tid)] = os.sched_getscheduler(int(tid))
-        except ProcessLookupError:
-            continue
-    return policies
+    return _per_thread(os.sched_getscheduler, pid)
