@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from hdagap_bringup.scheduling import CPU_AFFINITIES, SCHEDULING_POLICIES
+from hdagap_bringup.scheduling import PARAMETER_BOUNDS
 from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py.kinematics import RobotLimits, RobotModel, make_robot_model
 from hdagap_msgs_py.topics import (
@@ -566,11 +566,9 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
                 raise ParameterError(node, name, f"must be > 0, got {flat[name]}")
     if "odom_wait_s" in flat and number(flat, "odom_wait_s", node) < 0:
         raise ParameterError(node, "odom_wait_s", f"must be >= 0, got {flat['odom_wait_s']}")
-    for name, allowed in (("scheduling", SCHEDULING_POLICIES), ("cpu_affinity", CPU_AFFINITIES)):
-        if name in flat and flat[name] not in allowed:
-            raise ParameterError(
-                node, name, f"must be one of {', '.join(allowed)}, got {flat[name]!r}"
-            )
+    for name, bound in PARAMETER_BOUNDS.items():
+        if name in flat and not bound.holds(flat[name]):
+            raise ParameterError(node, name, f"must be {bound.description}, got {flat[name]!r}")
 
 
 def check_graph(params: Mapping[str, Mapping[str, Value]], lockstep: bool) -> None:

@@ -39,6 +39,8 @@ import os
 from collections.abc import Callable
 from typing import TypeVar
 
+from hdagap_msgs_py.validation import Bound, one_of
+
 T = TypeVar("T")
 
 SCHEDULING_POLICIES = ("normal", "batch", "idle")
@@ -46,6 +48,12 @@ SCHEDULING_POLICIES = ("normal", "batch", "idle")
 
 CPU_AFFINITIES = ("control", "planning", "any")
 """Values of a node's ``cpu_affinity`` parameter."""
+
+PARAMETER_BOUNDS: dict[str, Bound] = {
+    "scheduling": one_of(*SCHEDULING_POLICIES),
+    "cpu_affinity": one_of(*CPU_AFFINITIES),
+}
+"""What each of the two parameters must be (the node's checks and the functions below)."""
 
 
 def _per_thread(call: Callable[[int], T], pid: int | None = None) -> dict[int, T]:
@@ -60,9 +68,10 @@ def _per_thread(call: Callable[[int], T], pid: int | None = None) -> dict[int, T
     return results
 
 
-def _check(value: str, allowed: tuple[str, ...], name: str) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
+def _check(name: str, value: str) -> None:
+    bound = PARAMETER_BOUNDS[name]
+    if not bound.holds(value):
+        raise ValueError(f"{name} must be {bound.description}, got {value!r}")
 
 
 def _policy_number(policy: str) -> int | None:
@@ -82,7 +91,7 @@ def apply_process_scheduling(policy: str) -> bool:
     Raises:
         ValueError: ``policy`` is not one of :data:`SCHEDULING_POLICIES`.
     """
-    _check(policy, SCHEDULING_POLICIES, "scheduling")
+    _check("scheduling", policy)
     if policy == "normal":
         return True
     number = _policy_number(policy)
@@ -105,7 +114,7 @@ def affinity_cpus(affinity: str, available: set[int]) -> set[int]:
     Raises:
         ValueError: ``affinity`` is not one of :data:`CPU_AFFINITIES`, or nothing is available.
     """
-    _check(affinity, CPU_AFFINITIES, "cpu_affinity")
+    _check("cpu_affinity", affinity)
     if not available:
         raise ValueError("no CPU available")
     if affinity == "any" or len(available) == 1:
@@ -124,7 +133,7 @@ def apply_process_affinity(affinity: str) -> set[int] | None:
     Raises:
         ValueError: ``affinity`` is not one of :data:`CPU_AFFINITIES`.
     """
-    _check(affinity, CPU_AFFINITIES, "cpu_affinity")
+    _check("cpu_affinity", affinity)
     if not hasattr(os, "sched_setaffinity") or not os.path.isdir("/proc/self/task"):
         return None
     cpus = affinity_cpus(affinity, os.sched_getaffinity(0))
