@@ -13,13 +13,19 @@ largest; a distance to the target must *reward* being closer, so we use
 an absolute goal with a robot-relative end point). ``violation`` is the largest shortfall of the
 optimised trajectory below the safe distances, which is zero unless CFS had to use its slack.
 
-No open gap. The paper returns only trajectories whose gaps are still open at the end of the
-horizon and says nothing of a horizon in which every gap closes. We then keep the closed-gap
-trajectories as candidates and, in the modes with CFS (``straight_line_when_closed``), add the
-straight line to the goal: CFS bends it around the predicted agents and the score weighs it
-with the rest. Without it, in a dense crowd (``paper-100``: a gap stays open through the horizon
-in few plans) the robot followed closing gaps sideways and back, at full speed, for the whole
-episode; the straight line keeps it making progress, and the SSA below keeps it safe.
+The straight line. The paper returns only trajectories whose gaps are still open at the end of
+the horizon. Gaps are seen from the plan origin, so an agent crossing the bearing anywhere along
+it closes a gap, even one the trajectory has long passed or will not reach within the horizon;
+in a dense crowd (``paper-100``) no gap stays open through the horizon in a quarter of the
+plans, the gaps that do are mostly sideways, and the robot follows them: it drove at 85-95 % of
+its top speed and took two and a half times as long as the straight line would.
+``straight_line`` adds the constant-speed straight line to the goal to the candidates, in the
+modes with CFS: CFS bends it around the predicted agents and the score weighs it with the rest,
+so it wins only where it ends nearer the goal than the gaps do by more than what its remaining
+safe-distance violation costs. It ends nearest the goal in nearly every plan, so with the
+default ``n_optimised`` of two CFS optimises it and the gap trajectory that ends nearest.
+``"closed"`` adds it only to plans in which no gap stays open (the closed-gap trajectories are
+then the other candidates); ``"always"`` to every plan; ``"never"`` is the paper's planner.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ from hdagap_planner.dagap import DAGapParams, GapTrajectory, synthesize_trajecto
 from hdagap_planner.gaps import Gap, GapParams
 
 MODES = ("sgap", "dagap", "dagap_cfs", "full")
+STRAIGHT_LINE_CANDIDATES = ("never", "closed", "always")
+"""Values of :attr:`PlannerParams.straight_line`."""
 
 
 @dataclass(frozen=True)
@@ -53,8 +61,9 @@ class PlannerParams:
         consider_range_m: tracks farther than this from the plan origin are ignored.
         n_optimised: candidates optimised by CFS (top by end-point distance to the target).
         violation_weight: score penalty per metre of safe-distance violation.
-        straight_line_when_closed: with no gap open at the end of the horizon, the straight
-            line to the goal joins the closed-gap candidates (modes with CFS only).
+        straight_line: when the straight line to the goal joins the candidates (modes with CFS
+            only): ``"closed"``, in plans where no gap is open at the end of the horizon;
+            ``"always"``; or ``"never"`` (see the module docstring).
     """
 
     mode: str = "full"
@@ -66,7 +75,7 @@ class PlannerParams:
     consider_range_m: float = 0.4
     n_optimised: int = 2
     violation_weight: float = 10.0
-    straight_line_when_closed: bool = True
+    straight_line: str = "always"
     gap: GapParams = field(default_factory=GapParams)
     dagap: DAGapParams = field(default_factory=DAGapParams)
     cfs: CFSParams = field(default_factory=CFSParams)
@@ -76,6 +85,7 @@ class PlannerParams:
             self,
             "planner",
             mode=one_of(*MODES),
+            straight_line=one_of(*STRAIGHT_LINE_CANDIDATES),
             horizon_steps=at_least(1),
             dt_s=POSITIVE,
             v_max_mps=POSITIVE,
@@ -188,7 +198,8 @@ class HDAGapPlanner:
         no_open_gap = not straight and not open_trajs
         pool = open_trajs or trajectories
         candidates = [t.as_array(p.horizon_steps) for t in pool]
-        if not pool or (no_open_gap and p.straight_line_when_closed and p.uses_cfs):
+        line_joins = p.straight_line == "always" or (no_open_gap and p.straight_line == "closed")
+        if not pool or (line_joins and p.uses_cfs):
             candidates.append(self.straight_line(origin, goal))
         t1 = time.perf_counter()
 

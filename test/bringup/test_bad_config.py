@@ -41,6 +41,10 @@ BAD_FILES = {
         "planner:\n  ros__parameters: {scheduling: realtime}\n",
         "scheduling",
     ),
+    "unknown straight-line rule": (
+        "planner:\n  ros__parameters:\n    planner: {straight_line: sometimes}\n",
+        "planner.straight_line",
+    ),
     "zero rate": ("safety:\n  ros__parameters: {control_period_s: 0.0}\n", "control_period_s"),
     "NaN": ("safety:\n  ros__parameters:\n    ssa: {d_min_m: .nan}\n", "ssa.d_min_m"),
     "NaN in a list": (

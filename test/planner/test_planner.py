@@ -1,4 +1,4 @@
-"""The planner's candidates when every gap closes within the horizon."""
+"""The planner's candidates: the straight line to the goal beside the gap trajectories."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ ORIGIN = np.zeros(2)
 GOAL = np.array([0.0, 1.0])
 
 
-def _ring(n: int, radius_m: float, inward_mps: float) -> np.ndarray:
-    """``n`` agents on a ring around the origin (none straight ahead), walking to its centre."""
-    bearing = 2 * np.pi * (np.arange(n) + 0.5) / n
+def _ring(n: int, radius_m: float, inward_mps: float, offset: float = 0.5) -> np.ndarray:
+    """``n`` agents on a ring around the origin walking to its centre; with the default
+    ``offset`` none is straight ahead (the goal's bearing), with ``offset=0`` one is."""
+    bearing = 2 * np.pi * (np.arange(n) + offset) / n
     tracks = empty_tracks(n)
     tracks["id"] = np.arange(1, n + 1)
     tracks["x"], tracks["y"] = radius_m * np.cos(bearing), radius_m * np.sin(bearing)
@@ -32,8 +33,8 @@ def test_a_closing_ring_leaves_no_open_gap_and_adds_the_straight_line() -> None:
     # Four agents 0.15 m away closing in at 0.02 m/s: the four gaps between their 0.06 m
     # inflated circles close within the 3 s horizon.
     tracks = _ring(4, 0.15, 0.02)
-    planner, result = _plan(tracks)
-    _, closed_only = _plan(tracks, straight_line_when_closed=False)
+    planner, result = _plan(tracks, straight_line="closed")
+    _, closed_only = _plan(tracks, straight_line="never")
     assert result.no_open_gap and closed_only.no_open_gap and not result.straight_line
     # The closed-gap trajectories stay candidates, and the straight line joins them.
     assert len(closed_only.candidates) == 4
@@ -45,10 +46,37 @@ def test_a_closing_ring_leaves_no_open_gap_and_adds_the_straight_line() -> None:
 
 
 @pytest.mark.parametrize("inward_mps", [0.0, -0.01])
-def test_gaps_that_stay_open_get_no_straight_line(inward_mps: float) -> None:
+def test_gaps_that_stay_open_get_no_straight_line_when_closed(inward_mps: float) -> None:
     # A wider ring standing or walking apart: its gaps stay open, and only they are candidates.
     tracks = _ring(4, 0.18, inward_mps)
-    _, result = _plan(tracks)
-    _, closed_only = _plan(tracks, straight_line_when_closed=False)
+    _, result = _plan(tracks, straight_line="closed")
+    _, closed_only = _plan(tracks, straight_line="never")
     assert not result.no_open_gap
     assert len(result.candidates) == len(closed_only.candidates) == 4
+
+
+def test_the_straight_line_joins_open_plans_when_always() -> None:
+    tracks = _ring(4, 0.18, 0.0)
+    planner, always = _plan(tracks, straight_line="always")
+    _, closed = _plan(tracks, straight_line="closed")
+    assert not always.no_open_gap and not closed.no_open_gap
+    assert len(always.candidates) == len(closed.candidates) + 1
+    np.testing.assert_allclose(always.candidates[-1], planner.straight_line(ORIGIN, GOAL))
+
+
+def test_a_straight_line_clear_within_the_horizon_beats_a_sideways_gap() -> None:
+    # An agent standing 0.15 m straight ahead blocks the goal's bearing, so every gap is
+    # sideways; the 0.057 m the line covers in the horizon stay 0.09 m from it, more than its
+    # 0.06 m safe distance.
+    tracks = _ring(4, 0.15, 0.0, offset=0.0)
+    planner, always = _plan(tracks, straight_line="always")
+    _, closed = _plan(tracks, straight_line="closed")
+    assert not closed.no_open_gap
+    line = planner.straight_line(ORIGIN, GOAL)
+    np.testing.assert_allclose(always.chosen, line, atol=5e-4)  # CFS smooths the end
+    assert np.hypot(*(closed.chosen[-1] - GOAL)) > np.hypot(*(line[-1] - GOAL)) + 0.01
+
+
+def test_unknown_straight_line_value_is_refused() -> None:
+    with pytest.raises(ValueError, match="straight_line"):
+        PlannerParams(straight_line="sometimes")

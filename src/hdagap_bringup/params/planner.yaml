@@ -14,7 +14,7 @@ planner:
       consider_range_m: 0.4
       n_optimised: 2
       violation_weight: 10.0
-      straight_line_when_closed: true
+      straight_line: always
       gap:
         angle_threshold_rad: 0.5235987755982988
         min_width_m: 0.02
