@@ -12,6 +12,7 @@ largest; a distance to the target must *reward* being closer, so we use
 ``D`` the distance between the absolute target and the absolute end point (the authors' code mixes
 an absolute goal with a robot-relative end point). ``violation`` is the largest shortfall of the
 optimised trajectory below the safe distances, which is zero unless CFS had to use its slack.
+The straight line's score has no reference term (below).
 
 The straight line. The paper returns only trajectories whose gaps are still open at the end of
 the horizon. Gaps are seen from the plan origin, so an agent crossing the bearing anywhere along
@@ -26,6 +27,16 @@ safe-distance violation costs. It ends nearest the goal in nearly every plan, so
 default ``n_optimised`` of two CFS optimises it and the gap trajectory that ends nearest.
 ``"closed"`` adds it only to plans in which no gap stays open (the closed-gap trajectories are
 then the other candidates); ``"always"`` to every plan; ``"never"`` is the paper's planner.
+
+The line's score leaves out the reference term ``||s - s_r||^2_Qr``. For a DAGap trajectory
+that term is what CFS had to change in a reference that already keeps clear of the agents, and it
+is nearly zero. The straight line is no such reference: it runs through whatever agents stand
+on it, and CFS's distance from it measures how many do, not how good the bent trajectory is.
+Counted, it outweighed everything else: in a slow ``paper-100`` episode a gap trajectory beat
+the line in 488 of 699 plans, moving away from the goal, and in those plans the line's median
+reference cost was 0.41 against the 0.03 m by which it ended nearer the goal. The violation
+term still counts what CFS could not resolve, and the smoothness term is counted as for every
+candidate.
 """
 
 from __future__ import annotations
@@ -199,7 +210,9 @@ class HDAGapPlanner:
         pool = open_trajs or trajectories
         candidates = [t.as_array(p.horizon_steps) for t in pool]
         line_joins = p.straight_line == "always" or (no_open_gap and p.straight_line == "closed")
+        line_index = None
         if not pool or (line_joins and p.uses_cfs):
+            line_index = len(candidates)
             candidates.append(self.straight_line(origin, goal))
         t1 = time.perf_counter()
 
@@ -223,6 +236,8 @@ class HDAGapPlanner:
                         res.reference_cost,
                         res.smoothness_cost,
                     )
+            if k == line_index:
+                ref_cost = 0.0  # not a DAGap reference (see the module docstring)
             score = (
                 -float(np.hypot(*(traj[-1] - goal)))
                 - ref_cost

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hdagap_msgs_py.types import empty_tracks
+from hdagap_planner.cfs import max_violation
 from hdagap_planner.planner import HDAGapPlanner, PlannerParams, PlanResult
 
 ORIGIN = np.zeros(2)
@@ -80,3 +81,25 @@ def test_a_straight_line_clear_within_the_horizon_beats_a_sideways_gap() -> None
 def test_unknown_straight_line_value_is_refused() -> None:
     with pytest.raises(ValueError, match="straight_line"):
         PlannerParams(straight_line="sometimes")
+
+
+def test_a_line_bent_around_an_agent_beats_a_retreating_gap() -> None:
+    # An agent 0.07 m straight ahead and two beside: the gaps lead sideways and back. CFS bends
+    # the line around the agent, clear of every safe distance; how far it had to move the line
+    # (its reference cost) is larger than the distance it gains on the gap, so counting that
+    # term would choose the retreat. The line's score leaves it out.
+    tracks = empty_tracks(3)
+    tracks["id"] = [1, 2, 3]
+    tracks["x"], tracks["y"] = [0.0, 0.12, -0.12], [0.07, 0.05, 0.05]
+    tracks["radius"] = 0.05
+    planner, always = _plan(tracks)
+    _, never = _plan(tracks, straight_line="never")
+    line = planner.straight_line(ORIGIN, GOAL)
+    centers, radii = planner.predict_agents(ORIGIN, 0.0, tracks, 0.0, None)
+    bent = planner._cfs.optimize(line, centers, radii)
+    np.testing.assert_allclose(always.reference, line)
+    assert np.abs(always.chosen - line).max() > 0.02
+    assert max_violation(always.chosen, centers, radii) == 0.0
+    assert never.chosen[-1][1] < 0.0  # the best gap retreats
+    gain_m = np.hypot(*(never.chosen[-1] - GOAL)) - np.hypot(*(always.chosen[-1] - GOAL))
+    assert 0.0 < gain_m < bent.reference_cost
