@@ -55,10 +55,16 @@ class _Task:
     index: int
     seed: int
     params: StackParams | PeerParams
+    oracle_tracks: str = "none"
 
 
 def _run_task(task: _Task) -> tuple[str, int, dict[str, Any], dict[str, list[float]]]:
-    result = run_episode(task.scenario, episode_seed(task.seed, task.index), task.params)
+    result = run_episode(
+        task.scenario,
+        episode_seed(task.seed, task.index),
+        task.params,
+        oracle_tracks=task.oracle_tracks,
+    )
     summary = result.summary()
     summary["index"] = task.index
     return task.mode, task.index, summary, result.timings_s
@@ -121,14 +127,20 @@ def run_benchmark(
     workers: int = 1,
     progress: bool = True,
     stack_params: Mapping[str, StackParams | PeerParams] | None = None,
+    oracle_tracks: str = "none",
 ) -> dict[str, dict[str, Any]]:
     """Run ``episodes`` episodes per mode (any of ``POLICIES``); one aggregated report per mode.
 
     ``stack_params`` maps a mode to its parameters; by default :func:`default_params`.
+    ``oracle_tracks`` gives every policy ground-truth tracks (:mod:`hdagap_bringup.oracle`).
     """
     modes = list(modes)
     chosen = {m: (stack_params or {}).get(m) or default_params(scenario, m) for m in modes}
-    tasks = [_Task(scenario, m, i, seed, chosen[m]) for m in modes for i in range(episodes)]
+    tasks = [
+        _Task(scenario, m, i, seed, chosen[m], oracle_tracks)
+        for m in modes
+        for i in range(episodes)
+    ]
     per_mode: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     timings: dict[str, dict[str, list[float]]] = {m: {} for m in modes}
     bar = tqdm(total=len(tasks), desc=f"{scenario.name}", unit="ep", disable=not progress)
@@ -154,7 +166,9 @@ def run_benchmark(
             for item in pool.imap_unordered(_run_task, tasks):
                 collect(item)
     bar.close()
-    return {m: aggregate(per_mode[m], timings[m]) for m in modes}
+    return {
+        m: {**aggregate(per_mode[m], timings[m]), "oracle_tracks": oracle_tracks} for m in modes
+    }
 
 
 def _pct(x: float) -> str:
@@ -169,8 +183,10 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
     crowd = f"{scenario.n_agents} agents" if scenario.crowd == "random" else "recorded people"
     partial = scenario.fov_rad < 2 * math.pi - 1e-9
     fov = f", {math.degrees(scenario.fov_rad):g} deg lidar" if partial else ""
+    oracles = {r.get("oracle_tracks", "none") for r in reports.values()} - {"none"}
+    oracle = "".join(f", ground-truth tracks `--oracle-tracks {o}`" for o in sorted(oracles))
     lines = [
-        f"Scenario `{scenario.name}` ({crowd}, {scenario.robot_model} robot{fov})",
+        f"Scenario `{scenario.name}` ({crowd}, {scenario.robot_model} robot{fov}{oracle})",
         "",
         "| mode | episodes | success (95 % CI) | collision | timeout | mean steps (success) "
         "| min separation (median) | plan_total ms (median / p99) | ssa ms (median) |",
@@ -256,7 +272,7 @@ def build_report(
         "machine": machine_description(),
     }
     if len(reports) == 1:
-        (mode, report), = reports.items()
+        ((mode, report),) = reports.items()
         return {**header, "mode": mode, **report}
     return {**header, "modes": reports}
 

@@ -58,6 +58,7 @@ from hdagap_bringup.graph import (
     tracking_params,
     uncertainty_params,
 )
+from hdagap_bringup.oracle import ORACLE_TRACKS
 from hdagap_bringup.peers import PEERS, PeerParams
 from hdagap_bringup.stack import StackParams
 from hdagap_msgs_py.validation import InvalidParametersError
@@ -339,6 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="success / collision summary picture (default with --json: beside it, .png)",
     )
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_oracle_arg(bench)
     bench.add_argument(
         "--graph",
         action="store_true",
@@ -400,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="ROS 2 parameter file over the stack's defaults, as for bench; repeatable",
     )
+    _add_oracle_arg(episode)
 
     plot = sub.add_parser("plot", help="picture of a recorded run, or of bench JSON reports")
     plot.add_argument("inputs", type=Path, nargs="+", help="one RUN.mcap, or bench JSON reports")
@@ -717,6 +720,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+def _add_oracle_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--oracle-tracks",
+        default="none",
+        choices=ORACLE_TRACKS,
+        help="evaluation only: hand the policy ground-truth tracks instead of its tracker's "
+        "(in_range: every agent the lidar could reach; state / velocity: the tracker's tracks "
+        "moved onto the true state / velocity); in-process only",
+    )
+
+
 def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) -> int:
     for flag, value in (("--episodes", args.episodes), ("--workers", args.workers)):
         if value < 1:
@@ -724,6 +738,12 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
     if args.graph and args.rate is not None:
         _positive("--rate", args.rate)
     modes = MODE_SETS.get(args.mode, (args.mode,))
+    if args.graph and args.oracle_tracks != "none":
+        print(
+            "error: --oracle-tracks is in-process only (the nodes never see ground truth)",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_CONFIG
     if args.graph:
         if args.mode in PEERS:
             print(f"error: --mode {args.mode} is a peer, in-process only", file=sys.stderr)
@@ -747,6 +767,7 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
             args.workers,
             progress=not args.no_progress,
             stack_params=stacks,
+            oracle_tracks=args.oracle_tracks,
         )
     command = ["python", "-m", "hdagap_bringup", *argv]
     document = build_report(scenario, reports, args.seed, command)
@@ -946,7 +967,8 @@ def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
             f"bench --seed {args.seed} episode {args.index}",
             episode_seed(args.seed, args.index),
         )
-    result = run_episode(scenario, seed, bench_policy_params(scenario, args.mode, args.params))
+    params = bench_policy_params(scenario, args.mode, args.params)
+    result = run_episode(scenario, seed, params, oracle_tracks=args.oracle_tracks)
     mode = f" ({result.failure_mode})" if result.failure_mode else ""
     print(
         f"{scenario.name} {name}: {result.outcome}{mode} after {result.steps} steps "

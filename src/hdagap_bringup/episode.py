@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from hdagap_bringup import oracle
 from hdagap_bringup.failures import ClassifierParams, FailureWindow, StepRecord
 from hdagap_bringup.peers import PeerParams, PeerStack
 from hdagap_bringup.stack import NavigationStack, StackParams
@@ -47,8 +48,13 @@ def run_episode(
     params: StackParams | PeerParams,
     *,
     keep_trace: bool = False,
+    oracle_tracks: str = "none",
 ) -> EpisodeResult:
-    """Run one episode to success, collision or timeout (hdagap's stack, or a peer's)."""
+    """Run one episode to success, collision or timeout (hdagap's stack, or a peer's).
+
+    ``oracle_tracks`` other than ``"none"`` hands the policy ground-truth tracks instead of its
+    tracker's (an evaluation-only ablation, :mod:`hdagap_bringup.oracle`).
+    """
     world = CrowdWorld(scenario, seed)
     model = scenario.make_robot_model()
     stack: NavigationStack | PeerStack
@@ -56,6 +62,7 @@ def run_episode(
         stack = PeerStack(params, model, world.goal_xy_m, scenario.dt_s)
     else:
         stack = NavigationStack(params, model, world.goal_xy_m, scenario.dt_s)
+    oracle.install(stack, world, oracle_tracks, scenario.agent_radius_m)
     robot_xy = [world.robot.position]
     agents_xy = [world.agent_xy_m.copy()] if keep_trace else None
     window = FailureWindow(

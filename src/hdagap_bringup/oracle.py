@@ -1,0 +1,145 @@
+"""Perception ablation for the in-process benchmark: tracks taken from the simulator's truth.
+
+Evaluation only. ``bench --oracle-tracks MODE`` replaces what the tracking core hands the
+planner and the SSA with ground truth, so that a report can say how much of what fails is
+perception and how much is planning and control. The stack itself never sees ground truth: no
+node, and no benchmark run without this flag, has any way to reach it.
+
+Modes (:data:`ORACLE_TRACKS`):
+
+``none``
+    The stack as it is: detection and tracking from the scan.
+``in_range``
+    Every agent whose nearest point lies within the lidar's range (and, for a scan covering a
+    sector, whose centre lies inside the sector), at its true position and velocity, with zero
+    covariance. Occlusion, merged agents, confirmation delay and estimation error are all gone:
+    what is left is what the planner and the SSA do with perfect knowledge of what the sensor
+    could reach.
+``state``
+    The tracker's own tracks (which exist, their ids and covariances), each moved onto the true
+    position and velocity of the agent nearest it when that agent's centre is within one agent
+    radius; tracks farther from every agent are left as they are. The difference to ``none`` is
+    the cost of estimation error; the difference to ``in_range`` that of missing tracks.
+``velocity``
+    The same, with the true velocity only: the tracker's positions are kept.
+
+The tracking core still runs on every scan in every mode, so its counters and compute times
+stay comparable with a run without the flag.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+from hdagap_bringup.stack import scan_sector
+from hdagap_msgs_py.types import TRACK_DTYPE, FloatArray, LaserScanData, RobotState
+
+ORACLE_TRACKS = ("none", "in_range", "state", "velocity")
+"""Values of ``bench --oracle-tracks``."""
+
+
+class TruthSource(Protocol):
+    """What the oracle reads from the simulator at the scan's time."""
+
+    agent_xy_m: FloatArray
+    agent_vel_mps: FloatArray
+    agent_ids: np.ndarray
+
+
+class Tracking(Protocol):
+    """The tracking core the oracle wraps (:class:`~hdagap_bringup.stack.TrackingCore`)."""
+
+    def step(self, scan: LaserScanData, odom: RobotState) -> np.ndarray: ...
+
+
+class HasTracking(Protocol):
+    """A stack with a tracking core (:class:`~hdagap_bringup.stack.NavigationStack`, a peer's)."""
+
+    tracking: Any
+
+
+def install(stack: HasTracking, truth: TruthSource, mode: str, agent_radius_m: float) -> None:
+    """Make ``stack`` use ground-truth tracks of ``mode`` (``"none"``: leave it as it is)."""
+    if mode not in ORACLE_TRACKS:
+        raise ValueError(f"oracle_tracks must be one of {ORACLE_TRACKS}, got {mode!r}")
+    if mode != "none":
+        stack.tracking = OracleTracking(stack.tracking, truth, mode, agent_radius_m)
+
+
+class OracleTracking:
+    """A tracking core whose output is replaced with ground truth (see the module notes).
+
+    Every attribute other than :meth:`step` is the wrapped core's (its tracker, counters and
+    timings), so a stack uses it as it uses the core.
+    """
+
+    def __init__(
+        self, inner: Tracking, truth: TruthSource, mode: str, agent_radius_m: float
+    ) -> None:
+        if mode not in ORACLE_TRACKS[1:]:
+            raise ValueError(f"oracle mode must be one of {ORACLE_TRACKS[1:]}, got {mode!r}")
+        if agent_radius_m <= 0:
+            raise ValueError(f"agent_radius_m must be > 0, got {agent_radius_m}")
+        self.inner = inner
+        self.truth = truth
+        self.mode = mode
+        self.agent_radius_m = agent_radius_m
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def step(self, scan: LaserScanData, odom: RobotState) -> np.ndarray:
+        """Run the wrapped core on the scan, then return the mode's tracks."""
+        tracks = self.inner.step(scan, odom)
+        xy = np.asarray(self.truth.agent_xy_m, dtype=float).reshape(-1, 2)
+        vel = np.asarray(self.truth.agent_vel_mps, dtype=float).reshape(-1, 2)
+        if self.mode == "in_range":
+            return self._in_range(scan, odom, xy, vel)
+        return snap_to_truth(tracks, xy, vel, self.agent_radius_m, position=self.mode == "state")
+
+    def _in_range(
+        self, scan: LaserScanData, odom: RobotState, xy: FloatArray, vel: FloatArray
+    ) -> np.ndarray:
+        rel = xy - odom.position
+        seen = np.hypot(rel[:, 0], rel[:, 1]) - self.agent_radius_m < scan.range_max_m
+        sector = scan_sector(scan, odom.yaw_rad)
+        if sector is not None:
+            first, last = sector
+            middle = 0.5 * (first + last)
+            off = np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - middle)))
+            seen &= np.abs(off) <= 0.5 * (last - first)
+        out = np.zeros(int(seen.sum()), dtype=TRACK_DTYPE)
+        out["id"] = np.asarray(self.truth.agent_ids)[seen]
+        out["x"], out["y"] = xy[seen].T
+        out["vx"], out["vy"] = vel[seen].T
+        out["radius"] = self.agent_radius_m
+        return out
+
+
+def snap_to_truth(
+    tracks: np.ndarray,
+    agents_xy_m: FloatArray,
+    agents_vel_mps: FloatArray,
+    agent_radius_m: float,
+    *,
+    position: bool,
+) -> np.ndarray:
+    """A copy of ``tracks`` with each track within ``agent_radius_m`` of an agent's centre given
+    that nearest agent's true velocity (and, with ``position``, its true position).
+
+    Ids, radii and covariances stay the tracker's; tracks farther from every agent are unchanged.
+    """
+    out = tracks.copy()
+    if len(out) == 0 or len(agents_xy_m) == 0:
+        return out
+    txy = np.column_stack([out["x"], out["y"]])
+    dist = np.linalg.norm(txy[:, None] - agents_xy_m[None], axis=2)
+    nearest = np.argmin(dist, axis=1)
+    near = dist[np.arange(len(out)), nearest] < agent_radius_m
+    rows, agents = np.flatnonzero(near), nearest[near]
+    out["vx"][rows], out["vy"][rows] = agents_vel_mps[agents].T
+    if position:
+        out["x"][rows], out["y"][rows] = agents_xy_m[agents].T
+    return out
