@@ -738,13 +738,13 @@ def _cmd_bench(args: argparse.Namespace, scenario: Scenario, argv: list[str]) ->
     if args.graph and args.rate is not None:
         _positive("--rate", args.rate)
     modes = MODE_SETS.get(args.mode, (args.mode,))
-    if args.graph and args.oracle_tracks != "none":
-        print(
-            "error: --oracle-tracks is in-process only (the nodes never see ground truth)",
-            file=sys.stderr,
-        )
-        return EXIT_BAD_CONFIG
     if args.graph:
+        if args.oracle_tracks != "none":
+            print(
+                "error: --oracle-tracks is in-process only (the nodes never see ground truth)",
+                file=sys.stderr,
+            )
+            return EXIT_BAD_CONFIG
         if args.mode in PEERS:
             print(f"error: --mode {args.mode} is a peer, in-process only", file=sys.stderr)
             return EXIT_BAD_CONFIG
