@@ -30,7 +30,13 @@ pytestmark = pytest.mark.skipif(
 
 
 def _run(code: str, env: dict[str, str] | None = None) -> dict[str, object]:
-    """Run ``code`` in a fresh interpreter; it prints one JSON object as its last line."""
+    """Run ``code`` in a fresh interpreter; it prints one JSON object as its last line.
+
+    The interpreter is a session of its own, as the orchestrator starts every node: with the
+    kernel's autogroup it is then a scheduling group of its own too. In the test's session, a
+    process set to ``idle`` waits behind any busy program there (a benchmark running beside
+    the tests), longer than the test waits.
+    """
     done = subprocess.run(
         [sys.executable, "-c", textwrap.dedent(code)],
         capture_output=True,
@@ -38,6 +44,7 @@ def _run(code: str, env: dict[str, str] | None = None) -> dict[str, object]:
         timeout=60,
         env=env,
         check=False,
+        start_new_session=True,
     )
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
