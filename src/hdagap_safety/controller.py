@@ -185,7 +185,9 @@ class SafetyController:
         if escape.anticipation_path == "rollout":
             times = _step_times(escape.anticipation_s, dt_s)
             steps = len(times) - 1
-            if self._out_of_reach(state, agents_xy, agents_vel, times[-1], escape.clear_m):
+            # The clearance a point ``t`` ahead needs grows to this at the end.
+            clear_m = escape.clear_m + escape.clearance_growth_mps * times[-1]
+            if self._out_of_reach(state, agents_xy, agents_vel, times[-1], clear_m):
                 return False
             path = self.reference.rollout(state, plan, t_s, dt_s, steps)
         elif plan is None or len(plan.positions_m) == 0:
@@ -195,7 +197,10 @@ class SafetyController:
             times = np.linspace(0.0, escape.anticipation_s, escape.n_samples)
             ahead = plan_positions(plan, t_s + times)
             path = state.position + ahead - ahead[0]
-        return path_clearance(path, times, agents_xy, agents_vel) < escape.clear_m
+        return (
+            path_clearance(path, times, agents_xy, agents_vel, escape.clearance_growth_mps)
+            < escape.clear_m
+        )
 
     def _out_of_reach(
         self,

@@ -37,7 +37,10 @@ reverse (``v_min_mps < 0``), ranked just after braking. The previous heading is 
 between two steps that both chose a heading. With ``anticipation_path`` ``"rollout"`` the
 safety controller scores each heading on the path its unicycle drives toward it
 (``heading_paths``: the tracking law slows the robot while it turns, where the model above
-coasts at its speed), as it judges the plan on the path the robot drives.
+coasts at its speed), as it judges the plan on the path the robot drives. A prediction's error
+grows with how far ahead it looks (people change pace and direction), so with
+``clearance_growth_mps`` a pass predicted ``t`` seconds ahead needs that much more clearance per
+second, in the plan check and for every candidate.
 """
 
 from __future__ import annotations
@@ -81,6 +84,9 @@ class EscapeParams:
             unicycle cuts the corners of a plan that turns faster than it can) and toward each
             escape heading (it slows while it turns); or ``"plan"``, the plan's own positions
             shifted to start where the robot is, and the turn-then-drive escape model.
+        clearance_growth_mps: with anticipation, a predicted distance ``t`` seconds ahead
+            counts as this much per second less (for the plan check and every candidate): a
+            constant-velocity prediction's error grows with its horizon.
     """
 
     enabled: bool = True
@@ -91,6 +97,7 @@ class EscapeParams:
     switch_fraction: float = 0.1
     anticipation_s: float = 0.0
     anticipation_path: str = "rollout"
+    clearance_growth_mps: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -103,6 +110,7 @@ class EscapeParams:
             switch_fraction=NON_NEGATIVE,
             anticipation_s=NON_NEGATIVE,
             anticipation_path=one_of(*ANTICIPATION_PATHS),
+            clearance_growth_mps=NON_NEGATIVE,
         )
 
     @property
@@ -111,7 +119,11 @@ class EscapeParams:
 
 
 def path_clearance(
-    path_xy: FloatArray, times_s: FloatArray, agents_xy: FloatArray, agents_vel: FloatArray
+    path_xy: FloatArray,
+    times_s: FloatArray,
+    agents_xy: FloatArray,
+    agents_vel: FloatArray,
+    growth_mps: float = 0.0,
 ) -> float:
     """Closest centre distance between a timed robot path and agents at constant velocity, m.
 
@@ -120,15 +132,24 @@ def path_clearance(
         times_s: their times from now, shape (T,), s.
         agents_xy: agent centres now, shape (m, 2), m.
         agents_vel: agent velocities, shape (m, 2), m/s.
+        growth_mps: each distance is reduced by this much per second of prediction before the
+            minimum is taken: the clearance a path needs grows with how far ahead it is
+            predicted (see :attr:`EscapeParams.clearance_growth_mps`).
 
     Returns:
         The smallest distance over the samples; ``inf`` with no agents.
     """
-    return float(paths_clearance(np.asarray(path_xy)[None], times_s, agents_xy, agents_vel)[0])
+    return float(
+        paths_clearance(np.asarray(path_xy)[None], times_s, agents_xy, agents_vel, growth_mps)[0]
+    )
 
 
 def paths_clearance(
-    paths_xy: FloatArray, times_s: FloatArray, agents_xy: FloatArray, agents_vel: FloatArray
+    paths_xy: FloatArray,
+    times_s: FloatArray,
+    agents_xy: FloatArray,
+    agents_vel: FloatArray,
+    growth_mps: float = 0.0,
 ) -> FloatArray:
     """:func:`path_clearance` of many timed paths at once: shape (h, T, 2) -> (h,), m."""
     if len(agents_xy) == 0:
@@ -136,6 +157,8 @@ def paths_clearance(
     times = np.asarray(times_s)[:, None, None]
     agents = np.asarray(agents_xy)[None] + times * np.asarray(agents_vel)
     gaps = np.linalg.norm(np.asarray(paths_xy)[:, :, None, :] - agents[None], axis=-1)
+    if growth_mps:
+        gaps = gaps - growth_mps * times[..., 0]
     return gaps.min(axis=(1, 2))
 
 
@@ -162,6 +185,7 @@ def predicted_clearance(
     horizon_s: float,
     n_samples: int,
     accel_mps2: float = math.inf,
+    growth_mps: float = 0.0,
 ) -> FloatArray:
     """Closest predicted robot-agent centre distance for each heading, m.
 
@@ -180,6 +204,7 @@ def predicted_clearance(
         horizon_s: prediction horizon, s.
         n_samples: time samples in ``[0, horizon_s]``.
         accel_mps2: acceleration limit, m/s^2.
+        growth_mps: clearance growth per second ahead (:func:`path_clearance`).
 
     Returns:
         Shape (h,); ``inf`` with no agents.
@@ -199,7 +224,7 @@ def predicted_clearance(
         + coast_s[..., None] * state.velocity
         + drive_m[..., None] * direction[:, None, :]
     )  # (h, T, 2)
-    return paths_clearance(robot, t, agents_xy, agents_vel)
+    return paths_clearance(robot, t, agents_xy, agents_vel, growth_mps)
 
 
 def braking_clearance(
@@ -210,16 +235,18 @@ def braking_clearance(
     accel_mps2: float,
     horizon_s: float,
     n_samples: int,
+    growth_mps: float = 0.0,
 ) -> float:
     """Closest predicted centre distance if the robot brakes at ``accel_mps2`` along its
-    velocity and then stays at rest, m (``inf`` with no agents)."""
+    velocity and then stays at rest, m (``inf`` with no agents; ``growth_mps`` as in
+    :func:`path_clearance`)."""
     t = np.linspace(0.0, horizon_s, n_samples)
     speed = state.speed_mps
     t_stop = np.minimum(t, speed / accel_mps2)
     travelled = speed * t_stop - 0.5 * accel_mps2 * t_stop**2
     direction = state.velocity / speed if speed > 0 else np.zeros(2)
     path = state.position + travelled[:, None] * direction
-    return path_clearance(path, t, agents_xy, agents_vel)
+    return path_clearance(path, t, agents_xy, agents_vel, growth_mps)
 
 
 STOP_OFFSET_RAD = 0.5 * math.pi
@@ -236,16 +263,18 @@ def reversing_clearance(
     accel_mps2: float,
     horizon_s: float,
     n_samples: int,
+    growth_mps: float = 0.0,
 ) -> float:
     """Closest predicted centre distance if the robot, without turning, brakes at
-    ``accel_mps2`` and then drives backwards at ``-v_min_mps``, m (``inf`` with no agents)."""
+    ``accel_mps2`` and then drives backwards at ``-v_min_mps``, m (``inf`` with no agents;
+    ``growth_mps`` as in :func:`path_clearance`)."""
     t = np.linspace(0.0, horizon_s, n_samples)
     heading = np.array([np.cos(state.yaw_rad), np.sin(state.yaw_rad)])
     v0 = float(np.dot(state.velocity, heading))
     t_ramp = np.minimum(t, max(v0 - v_min_mps, 0.0) / accel_mps2)
     travelled = v0 * t_ramp - 0.5 * accel_mps2 * t_ramp**2 + v_min_mps * (t - t_ramp)
     path = state.position + travelled[:, None] * heading
-    return path_clearance(path, t, agents_xy, agents_vel)
+    return path_clearance(path, t, agents_xy, agents_vel, growth_mps)
 
 
 class Escape(NamedTuple):
@@ -302,10 +331,11 @@ def escape_velocity(
         to rest is best, or backing away at ``-v_min_mps`` (``reverse``).
     """
     anticipates = params.anticipates
+    growth = params.clearance_growth_mps if anticipates else 0.0
     reverse_index = -1
     headings = np.linspace(-np.pi, np.pi, params.n_headings, endpoint=False)
     if anticipates and heading_paths is not None:
-        clearance = paths_clearance(*heading_paths(headings), agents_xy, agents_vel)
+        clearance = paths_clearance(*heading_paths(headings), agents_xy, agents_vel, growth)
     else:
         clearance = predicted_clearance(
             state,
@@ -317,6 +347,7 @@ def escape_velocity(
             horizon_s=params.horizon_s,
             n_samples=params.n_samples,
             accel_mps2=accel_mps2 if anticipates else math.inf,
+            growth_mps=growth,
         )
     if preferred_dir is not None and float(np.hypot(*preferred_dir)) > 0:
         preferred = float(np.arctan2(preferred_dir[1], preferred_dir[0]))
@@ -333,6 +364,7 @@ def escape_velocity(
             accel_mps2=accel_mps2,
             horizon_s=params.horizon_s,
             n_samples=params.n_samples,
+            growth_mps=growth,
         )
         # First, so that it wins the tie with a heading exactly a right angle off.
         clearance = np.insert(clearance, 0, stop)
@@ -348,6 +380,7 @@ def escape_velocity(
                 accel_mps2=accel_mps2,
                 horizon_s=params.horizon_s,
                 n_samples=params.n_samples,
+                growth_mps=growth,
             )
             heading = np.array([np.cos(state.yaw_rad), np.sin(state.yaw_rad)])
             clearance = np.insert(clearance, 1, back)

@@ -205,6 +205,24 @@ def test_path_clearance_is_the_closest_timed_approach() -> None:
     assert path_clearance(path, times, np.zeros((0, 2)), np.zeros((0, 2))) == math.inf
 
 
+def test_clearance_growth_asks_more_room_of_later_approaches() -> None:
+    times = np.array([0.0, 1.0, 2.0])
+    path = np.column_stack([np.zeros(3), times])  # north at 1 m/s
+    # Standing agents: one 0.6 m east of the robot now, one 0.85 m east of where it is at
+    # t = 2 s. Unweighted the near one binds; at 0.15 m/s of growth the later pass counts
+    # 0.3 m less, 0.55 m, and binds instead.
+    still = np.zeros((1, 2))
+    early, late = np.array([[0.6, 0.0]]), np.array([[0.85, 2.0]])
+    assert path_clearance(path, times, early, still, 0.15) == pytest.approx(0.6)
+    assert path_clearance(path, times, late, still) == pytest.approx(0.85)
+    assert path_clearance(path, times, late, still, 0.15) == pytest.approx(0.55)
+    both, both_still = np.vstack([early, late]), np.zeros((2, 2))
+    assert path_clearance(path, times, both, both_still) == pytest.approx(0.6)
+    assert path_clearance(path, times, both, both_still, 0.15) == pytest.approx(0.55)
+    with pytest.raises(ValueError, match="clearance_growth_mps"):
+        EscapeParams(clearance_growth_mps=-0.1)
+
+
 def test_acceleration_limit_lets_a_chasing_agent_close_in() -> None:
     # Robot at rest facing +x, an agent 1 m behind it on the same line walking at 1 m/s. Jumping
     # to 1 m/s keeps the gap at 1 m; accelerating at 1 m/s^2 it closes to 0.5 m at t = 1 s.
@@ -325,6 +343,25 @@ def test_anticipation_judges_the_path_the_robot_drives(path: str, escapes: bool)
     tracks["x"], tracks["y"] = 1.0, 0.25
     state = RobotState(0.0, 0.0, 0.0, 1.0, 0.0)
     controller.step(state, plan, tracks, 0.0, DT_S)
+    assert controller.escaping is escapes
+
+
+@pytest.mark.parametrize(("growth_mps", "escapes"), [(0.0, False), (0.1, True)])
+def test_clearance_growth_escapes_a_pass_that_is_close_but_late(
+    growth_mps: float, escapes: bool
+) -> None:
+    # The robot drives north at 1 m/s on a straight plan; a person stands 0.9 m east of where it
+    # will be 1.5 s from now. 0.9 m clears the 0.8 m the escape asks for; 1.5 s ahead, at
+    # 0.1 m/s of growth, it counts as 0.75 m and the controller escapes now.
+    profile = StackParams.for_scenario(ETH)
+    escape = replace(profile.ssa.escape, clearance_growth_mps=growth_mps)
+    controller = SafetyController(
+        HUMAN_ROBOT, profile.reference, replace(profile.ssa, escape=escape), goal_xy=(0.0, 20.0)
+    )
+    plan = Plan(0.0, DT_S, np.column_stack([np.zeros(101), 0.1 * np.arange(101)]))
+    tracks = empty_tracks(1)
+    tracks["x"], tracks["y"] = 0.9, 1.5
+    controller.step(RobotState(0.0, 0.0, math.pi / 2, 0.0, 1.0), plan, tracks, 0.0, DT_S)
     assert controller.escaping is escapes
 
 

@@ -27,6 +27,7 @@ safety:
         switch_fraction: 0.1
         anticipation_s: 0.0
         anticipation_path: rollout
+        clearance_growth_mps: 0.0
     staleness:
       plan_timeout_s: 1.0
       odom_timeout_s: 0.5
