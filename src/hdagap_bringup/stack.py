@@ -176,7 +176,8 @@ def _human_profile() -> StackParams:
                 anticipation_s=2.0,
                 switch_fraction=0.0,
                 # A person's constant-velocity prediction is off by a median of ~0.15 m per
-                # second ahead in ETH and ~0.1 m in Hotel: a pass 2 s ahead needs 0.2 m more.
+                # second ahead in ETH and ~0.1 m in Hotel (scripts/prediction_error.py): a pass
+                # 2 s ahead needs 0.2 m more.
                 clearance_growth_mps=0.1,
             ),
         ),

@@ -1,0 +1,138 @@
+#!/usr/bin/env python
+"""How far off is a constant-velocity prediction of the recorded people (ETH / Hotel)?
+
+    python scripts/prediction_error.py
+    python scripts/prediction_error.py --horizons 0.5 1 2 3 --by-speed
+
+Data only, no stack: every person of the packaged sequences (``hdagap_sim/data``), sampled every
+``--dt`` seconds as the replay interpolates them (linearly between the 0.4 s rows), is predicted
+``H`` seconds ahead at constant velocity from each sample, and the distance to where the person
+really is then is the error. People with a gap in their rows are left out. Velocities:
+
+* ``last step``: the true velocity over the last sample interval (what ``bench --oracle-tracks
+  in_range`` hands the stack);
+* ``mean W s``: the mean velocity over the last ``W`` seconds;
+* ``Kalman q``: the tracker's constant-velocity filter (:mod:`hdagap_tracking.kalman`, process
+  noise ``q``, measurement sigma ``--sigma``) on the positions with ``--noise`` metres of
+  Gaussian noise per axis (seeded by ``--seed``), predicting from its own position and velocity.
+
+Prints one Markdown table per sequence: median / p90 error per estimator and horizon, and with
+``--by-speed`` the ``last step`` errors by the person's speed. The README's "Real crowds: asking
+more room of later passes" quotes the default run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from collections.abc import Iterator
+
+import numpy as np
+
+from hdagap_sim.recorded import ROW_PERIOD_S, SEQUENCES, load_recording
+from hdagap_tracking import kalman
+
+SPEED_BINS = (0.0, 0.5, 1.0, 1.5, 2.0, np.inf)
+
+
+def tracks(name: str, dt_s: float, min_rows: int = 8) -> Iterator[np.ndarray]:
+    """Each person's positions resampled every ``dt_s`` (people with a gap left out)."""
+    rec = load_recording(name)
+    for pid in np.unique(rec.ped_id):
+        rows = rec.ped_id == pid
+        t, xy = rec.time_s[rows], rec.xy_m[rows]
+        if len(t) < min_rows or np.any(np.diff(t) > ROW_PERIOD_S * 1.05):
+            continue
+        grid = np.arange(t[0], t[-1] + 1e-9, dt_s)
+        yield np.column_stack([np.interp(grid, t, xy[:, 0]), np.interp(grid, t, xy[:, 1])])
+
+
+def kalman_states(
+    p: np.ndarray, dt_s: float, q: float, noise_m: float, sigma_m: float, rng: np.random.Generator
+) -> np.ndarray:
+    """(n, 4) filtered states of one person's positions with ``noise_m`` of noise, filtered as
+    measurements of standard deviation ``sigma_m`` (the tracker's ``measurement_sigma_m``)."""
+    x = np.array([[*p[0], 0.0, 0.0]])
+    cov = np.diag([sigma_m**2, sigma_m**2, 1.0, 1.0])[None]
+    r = np.eye(2)[None] * sigma_m**2
+    out = np.zeros((len(p), 4))
+    for k in range(len(p)):
+        if k:
+            x, cov = kalman.predict(x, cov, dt_s, q)
+        z = p[k] + rng.normal(0.0, noise_m, 2)
+        x, cov = kalman.update(x, cov, z[None], r)
+        out[k] = x[0]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES), choices=SEQUENCES)
+    ap.add_argument("--horizons", nargs="+", type=float, default=[1.0, 2.0], help="seconds ahead")
+    ap.add_argument("--dt", type=float, default=0.1, help="sample interval, s (the control step)")
+    ap.add_argument("--windows", nargs="+", type=float, default=[0.4, 1.2], help="mean over, s")
+    ap.add_argument("--q", nargs="+", type=float, default=[0.05], help="Kalman process noise")
+    ap.add_argument("--noise", type=float, default=0.02, help="noise on the positions, m")
+    ap.add_argument(
+        "--sigma",
+        type=float,
+        default=0.03,
+        help="the filter's measurement sigma, m (the human profile's)",
+    )
+    ap.add_argument("--warmup", type=float, default=2.0, help="samples skipped per person, s")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--by-speed", action="store_true")
+    a = ap.parse_args()
+    if a.warmup < max(a.windows):
+        ap.error("--warmup must cover the longest of --windows")
+    rng = np.random.default_rng(a.seed)
+    warm = round(a.warmup / a.dt)
+    for name in a.sequences:
+        errors: dict[tuple[str, float], list[np.ndarray]] = {}
+        speeds: dict[float, list[np.ndarray]] = {}
+        for p in tracks(name, a.dt):
+            filtered = {q: kalman_states(p, a.dt, q, a.noise, a.sigma, rng) for q in a.q}
+            for h_s in a.horizons:
+                h = round(h_s / a.dt)
+                k = np.arange(max(warm, 1), len(p) - h)
+                if len(k) == 0:
+                    continue
+                future = p[k + h]
+                last = (p[k] - p[k - 1]) / a.dt
+                guesses = {"last step": (p[k], last)}
+                for w_s in a.windows:
+                    w = round(w_s / a.dt)
+                    guesses[f"mean {w_s:g} s"] = (p[k], (p[k] - p[k - w]) / w_s)
+                for q, s in filtered.items():
+                    guesses[f"Kalman q {q:g}"] = (s[k, :2], s[k, 2:])
+                for label, (pos, vel) in guesses.items():
+                    err = np.hypot(*(pos + h_s * vel - future).T)
+                    errors.setdefault((label, h_s), []).append(err)
+                speeds.setdefault(h_s, []).append(np.hypot(*last.T))
+        labels = list(dict.fromkeys(label for label, _ in errors))
+        print(f"\n{name}: median / p90 error of a constant-velocity prediction, m\n")
+        print("| velocity | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
+        print("|---|" + "---|" * len(a.horizons))
+        for label in labels:
+            cells = []
+            for h in a.horizons:
+                e = np.concatenate(errors[(label, h)])
+                cells.append(f"{np.median(e):.2f} / {np.quantile(e, 0.9):.2f}")
+            print(f"| {label} | " + " | ".join(cells) + " |")
+        if a.by_speed:
+            print(f"\n{name}: `last step` error by speed, median / p90 (samples), m\n")
+            print("| speed, m/s | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
+            print("|---|" + "---|" * len(a.horizons))
+            for lo, hi in itertools.pairwise(SPEED_BINS):
+                cells = []
+                for h in a.horizons:
+                    e = np.concatenate(errors[("last step", h)])
+                    v = np.concatenate(speeds[h])
+                    sel = e[(v >= lo) & (v < hi)]
+                    median, p90 = (np.median(sel), np.quantile(sel, 0.9)) if len(sel) else (0, 0)
+                    cells.append(f"{median:.2f} / {p90:.2f} ({len(sel)})")
+                print(f"| {lo:g}-{hi:g} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
