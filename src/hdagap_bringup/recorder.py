@@ -1,7 +1,8 @@
 """The recorder node: every graph topic, as received, into one MCAP file (plus ``/tf``).
 
 ``python -m hdagap_bringup.recorder --output RUN.mcap [--topics /scan,/odom,...]
-[--chunk-size BYTES] [--flush-interval S] [--compression zstd|lz4] [--ros-args ...]``
+[--chunk-size BYTES] [--flush-interval S] [--compression zstd|lz4]
+[--cpu-affinity planning|control|any] [--ros-args ...]``
 
 Subscriptions are raw (the CDR bytes are written untouched) with each topic's reliability and
 durability from :mod:`hdagap_msgs_py.topics` and a history depth of at least
@@ -17,6 +18,11 @@ How many writers of each topic its readers have matched goes out (latched) on
 :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC`, as every node's does
 (:class:`~hdagap_bringup.node_runtime.MatchReport`), whenever that changes, checked every loop
 turn of at most :data:`SPIN_TIMEOUT_S`: the simulator waits for it before its first step.
+
+The recorder wakes for every message of every topic. By default it keeps off the control path's
+CPU (``--cpu-affinity planning``, as the planner and the uncertainty node; see
+:mod:`hdagap_bringup.scheduling`), where it would delay the scan's way to ``/cmd_vel``; it keeps
+the normal policy, so the planning nodes at ``idle`` never hold it up.
 
 Durability (see :mod:`hdagap_bringup.mcap_io`): chunks of at most 256 KiB or 1 s; SIGKILL loses
 only the open chunk; SIGINT / SIGTERM stop the loop, close the file with its summary and indexes,
@@ -53,6 +59,7 @@ from hdagap_bringup.mcap_schemas import (
     tf_message_definition,
 )
 from hdagap_bringup.ros_types import MatchReport, message_class, qos_profile
+from hdagap_bringup.scheduling import CPU_AFFINITIES, apply_process_affinity
 from hdagap_msgs_py.topics import (
     CLOCK,
     ODOM,
@@ -178,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="close a chunk this many seconds after its first message (default %(default)s)",
     )
     parser.add_argument("--compression", choices=("zstd", "lz4"), default="zstd")
+    parser.add_argument(
+        "--cpu-affinity",
+        choices=CPU_AFFINITIES,
+        default="planning",
+        help="CPUs to run on, as a node's cpu_affinity parameter (default %(default)s)",
+    )
     return parser
 
 
@@ -216,6 +229,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"recorder: error: {err}", file=sys.stderr)
         return EXIT_BAD_ARGS
 
+    # Before rclpy starts its threads: they inherit it.
+    apply_process_affinity(args.cpu_affinity)
     stop = _StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)

@@ -10,6 +10,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import signal
 import struct
 import subprocess
@@ -47,6 +48,7 @@ from hdagap_bringup.mcap_schemas import (
     tf_message_definition,
 )
 from hdagap_bringup.recorder import select_topics
+from hdagap_bringup.scheduling import affinity_cpus, thread_affinities
 from hdagap_msgs_py.codecs import encode_markers
 from hdagap_msgs_py.markers import MarkerBoard, goal_marker
 from hdagap_msgs_py.topics import TOPICS
@@ -535,6 +537,29 @@ def test_recorder_reports_the_writers_it_has_matched(
     assert [(r["/hdagap/tracks"], r["/cmd_vel"], r["/scan"]) for r in reports] == [
         (0, 0, 0), (1, 1, 0), (0, 1, 0),
     ]  # fmt: skip
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="Linux thread affinities")
+@pytest.mark.parametrize("affinity", ["planning", "any"])
+def test_recorder_keeps_off_the_control_cpu(
+    tmp_path: Path, ros_env: dict[str, str], affinity: str
+) -> None:
+    # Every thread of the recorder, DDS's included, runs on the CPUs of its --cpu-affinity: by
+    # default the planning ones, not the last CPU, where the control path runs.
+    args = () if affinity == "planning" else ("--cpu-affinity", affinity)
+    recorder = _start_recorder(ros_env, tmp_path / "run.mcap", *args)
+    log = tmp_path / "recorder.log"
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while "recording" not in log.read_text() and time.monotonic() < deadline:
+            assert recorder.poll() is None, log.read_text()
+            time.sleep(0.05)
+        seen = {frozenset(c) for c in thread_affinities(recorder.pid).values()}
+        threads = len(thread_affinities(recorder.pid))
+    finally:
+        assert _stop(recorder, signal.SIGINT) == 0, log.read_text()
+    assert threads > 1  # the participant's threads exist by then
+    assert seen == {frozenset(affinity_cpus(affinity, os.sched_getaffinity(0)))}
 
 
 def test_sigkill_loses_at_most_the_last_chunk(tmp_path: Path, ros_env: dict[str, str]) -> None:
