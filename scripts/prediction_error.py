@@ -14,7 +14,8 @@ really is then is the error. People with a gap in their rows are left out. Veloc
 * ``mean W s``: the mean velocity over the last ``W`` seconds;
 * ``Kalman q``: the tracker's constant-velocity filter (:mod:`hdagap_tracking.kalman`, process
   noise ``q``, measurement sigma ``--sigma``) on the positions with ``--noise`` metres of
-  Gaussian noise per axis (seeded by ``--seed``), predicting from its own position and velocity.
+  Gaussian noise per axis (seeded by ``--seed`` and the person, the same for every ``q``),
+  predicting from its own position and velocity.
 
 Prints one Markdown table per sequence: median / p90 error per estimator and horizon, and with
 ``--by-speed`` the ``last step`` errors by the person's speed. The README's "Real crowds: asking
@@ -47,20 +48,17 @@ def tracks(name: str, dt_s: float, min_rows: int = 8) -> Iterator[np.ndarray]:
         yield np.column_stack([np.interp(grid, t, xy[:, 0]), np.interp(grid, t, xy[:, 1])])
 
 
-def kalman_states(
-    p: np.ndarray, dt_s: float, q: float, noise_m: float, sigma_m: float, rng: np.random.Generator
-) -> np.ndarray:
-    """(n, 4) filtered states of one person's positions with ``noise_m`` of noise, filtered as
-    measurements of standard deviation ``sigma_m`` (the tracker's ``measurement_sigma_m``)."""
-    x = np.array([[*p[0], 0.0, 0.0]])
+def kalman_states(z: np.ndarray, dt_s: float, q: float, sigma_m: float) -> np.ndarray:
+    """(n, 4) filtered states of one person's measured positions ``z``, filtered as measurements
+    of standard deviation ``sigma_m`` (the tracker's ``measurement_sigma_m``)."""
+    x = np.array([[*z[0], 0.0, 0.0]])
     cov = np.diag([sigma_m**2, sigma_m**2, 1.0, 1.0])[None]
     r = np.eye(2)[None] * sigma_m**2
-    out = np.zeros((len(p), 4))
-    for k in range(len(p)):
+    out = np.zeros((len(z), 4))
+    for k in range(len(z)):
         if k:
             x, cov = kalman.predict(x, cov, dt_s, q)
-        z = p[k] + rng.normal(0.0, noise_m, 2)
-        x, cov = kalman.update(x, cov, z[None], r)
+        x, cov = kalman.update(x, cov, z[k][None], r)
         out[k] = x[0]
     return out
 
@@ -85,13 +83,15 @@ def main() -> None:
     a = ap.parse_args()
     if a.warmup < max(a.windows):
         ap.error("--warmup must cover the longest of --windows")
-    rng = np.random.default_rng(a.seed)
     warm = round(a.warmup / a.dt)
     for name in a.sequences:
         errors: dict[tuple[str, float], list[np.ndarray]] = {}
         speeds: dict[float, list[np.ndarray]] = {}
-        for p in tracks(name, a.dt):
-            filtered = {q: kalman_states(p, a.dt, q, a.noise, a.sigma, rng) for q in a.q}
+        for person, p in enumerate(tracks(name, a.dt)):
+            # The same noise for every q: the filters are compared on the same measurements.
+            rng = np.random.default_rng([a.seed, SEQUENCES.index(name), person])
+            z = p + rng.normal(0.0, a.noise, p.shape)
+            filtered = {q: kalman_states(z, a.dt, q, a.sigma) for q in a.q}
             for h_s in a.horizons:
                 h = round(h_s / a.dt)
                 k = np.arange(max(warm, 1), len(p) - h)
