@@ -30,22 +30,28 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from hdagap_sim.recorded import ROW_PERIOD_S, SEQUENCES, load_recording
+from hdagap_sim.recorded import ROW_PERIOD_S, SEQUENCES, load_recording, replay_grid
 from hdagap_tracking import kalman
 
 SPEED_BINS = (0.0, 0.5, 1.0, 1.5, 2.0, np.inf)
 
 
 def tracks(name: str, dt_s: float, min_rows: int = 8) -> Iterator[np.ndarray]:
-    """Each person's positions resampled every ``dt_s`` (people with a gap left out)."""
+    """Each person's positions as the replay resamples them every ``dt_s``
+    (:func:`~hdagap_sim.recorded.replay_grid`), people with fewer than ``min_rows`` rows or a
+    gap between two rows left out."""
     rec = load_recording(name)
-    for pid in np.unique(rec.ped_id):
-        rows = rec.ped_id == pid
-        t, xy = rec.time_s[rows], rec.xy_m[rows]
-        if len(t) < min_rows or np.any(np.diff(t) > ROW_PERIOD_S * 1.05):
-            continue
-        grid = np.arange(t[0], t[-1] + 1e-9, dt_s)
-        yield np.column_stack([np.interp(grid, t, xy[:, 0]), np.interp(grid, t, xy[:, 1])])
+    ids, counts = np.unique(rec.ped_id, return_counts=True)
+    same = np.diff(rec.ped_id) == 0  # rows are sorted by id, then time
+    gapped = rec.ped_id[1:][same & (np.diff(rec.time_s) > ROW_PERIOD_S * 1.05)]
+    keep = set(ids[counts >= min_rows].tolist()) - set(gapped.tolist())
+    grid = replay_grid(name, dt_s)
+    step = np.repeat(np.arange(grid.n_steps), np.diff(grid.offsets))
+    order = np.lexsort((step, grid.ped_id))  # by person, then time
+    ped, xy = grid.ped_id[order], grid.xy_m[order]
+    for rows in np.split(np.arange(len(ped)), np.flatnonzero(np.diff(ped)) + 1):
+        if int(ped[rows[0]]) in keep:
+            yield xy[rows]
 
 
 def kalman_states(z: np.ndarray, dt_s: float, q: float, sigma_m: float) -> np.ndarray:
