@@ -554,11 +554,11 @@ def test_recorder_keeps_off_the_control_cpu(
         while "recording" not in log.read_text() and time.monotonic() < deadline:
             assert recorder.poll() is None, log.read_text()
             time.sleep(0.05)
-        seen = {frozenset(c) for c in thread_affinities(recorder.pid).values()}
-        threads = len(thread_affinities(recorder.pid))
+        affinities = thread_affinities(recorder.pid)
     finally:
         assert _stop(recorder, signal.SIGINT) == 0, log.read_text()
-    assert threads > 1  # the participant's threads exist by then
+    assert len(affinities) > 1  # the participant's threads exist by then
+    seen = {frozenset(cpus) for cpus in affinities.values()}
     assert seen == {frozenset(affinity_cpus(affinity, os.sched_getaffinity(0)))}
 
 
