@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from hdagap_bringup.compare import OUTCOMES, outcome_intervals
 from hdagap_bringup.episode import episode_seed, run_episode
-from hdagap_bringup.failures import FAILURE_MODES
+from hdagap_bringup.failures import FAILURE_MODES, format_people_hit, people_hit
 from hdagap_bringup.peers import PEERS, PeerParams
 from hdagap_bringup.stack import TIMED_MODULES, StackParams
 from hdagap_planner.planner import MODES
@@ -111,7 +111,19 @@ def aggregate(episodes: list[dict[str, Any]], timings: dict[str, list[float]]) -
         }
         for o in ("collision", "timeout")
     }
-    per_episode_keys = ("index", "seed", "outcome", "steps", "min_clearance_m", "failure_mode")
+    hit = people_hit(episodes)
+    if hit is not None:
+        report["people_hit"] = hit
+    per_episode_keys = (
+        "index",
+        "seed",
+        "outcome",
+        "steps",
+        "min_clearance_m",
+        "failure_mode",
+        "hit_agent_id",
+        "recording_start_s",
+    )
     report["per_episode"] = sorted(
         ({k: e.get(k) for k in per_episode_keys} for e in episodes),
         key=lambda e: e["index"],
@@ -212,6 +224,17 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
     ]
     if any(not f.endswith(": none") for f in failures):
         lines += ["", "Failure modes (see `hdagap_bringup.failures`): " + "; ".join(failures)]
+    hit = [
+        f"{mode}: {format_people_hit(r['people_hit'])}"
+        for mode, r in reports.items()
+        if r.get("people_hit")
+    ]
+    if hit:
+        lines += [
+            "",
+            "People hit (the recording's person ids; collisions in brackets where more than "
+            "one): " + "; ".join(hit),
+        ]
     return "\n".join(lines)
 
 

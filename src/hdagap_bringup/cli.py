@@ -970,9 +970,15 @@ def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
     params = bench_policy_params(scenario, args.mode, args.params)
     result = run_episode(scenario, seed, params, oracle_tracks=args.oracle_tracks)
     mode = f" ({result.failure_mode})" if result.failure_mode else ""
+    hit = f", hit agent {result.hit_agent_id}" if result.hit_agent_id is not None else ""
+    start = (
+        f", from {result.recording_start_s:.1f} s of the recording"
+        if result.recording_start_s is not None
+        else ""
+    )
     print(
         f"{scenario.name} {name}: {result.outcome}{mode} after {result.steps} steps "
-        f"({result.time_s:.1f} s sim), min clearance {result.min_clearance_m:.4f} m"
+        f"({result.time_s:.1f} s sim){start}, min clearance {result.min_clearance_m:.4f} m{hit}"
     )
     return 0 if result.outcome == "success" else 1
 

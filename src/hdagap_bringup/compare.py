@@ -25,6 +25,8 @@ from typing import Any
 
 from scipy.stats import binomtest
 
+from hdagap_bringup.failures import format_people_hit, people_hit
+
 OUTCOMES = ("success", "collision", "timeout")
 CONFIDENCE = 0.95
 
@@ -203,6 +205,9 @@ def _side_summary(side: Side, outcomes: list[str]) -> dict[str, Any]:
     for o in OUTCOMES:
         summary[f"{o}_rate"] = outcomes.count(o) / n if n else 0.0
     summary.update(outcome_intervals(outcomes))
+    hit = people_hit(side.episodes.values())
+    if hit is not None:
+        summary["people_hit"] = hit
     return summary
 
 
@@ -259,5 +264,13 @@ def format_comparison(result: dict[str, Any]) -> str:
         "(Episodes as `seed#index`. p: how likely a split of the changed episodes at least this "
         "uneven is if the change did nothing.)",
     ]
+    if "people_hit" in b and "people_hit" in a:
+        lines += [
+            "",
+            "People hit (the recording's person ids; collisions in brackets where more than "
+            "one; episodes replaying one encounter fail together): "
+            f"before {format_people_hit(b['people_hit'])}; "
+            f"after {format_people_hit(a['people_hit'])}.",
+        ]
     lines += [f"Note: {n}." for n in result["notes"]]
     return "\n".join(lines)

@@ -16,7 +16,11 @@ from hdagap_sim.world import CrowdWorld
 
 @dataclass
 class EpisodeResult:
-    """Outcome and measurements of one episode (ground truth used for evaluation only)."""
+    """Outcome and measurements of one episode (ground truth used for evaluation only).
+
+    ``hit_agent_id`` is the agent a collision hit (for a recorded crowd, the person's id in the
+    recording); ``recording_start_s`` where in the recording a recorded crowd's episode began.
+    """
 
     seed: int
     outcome: str
@@ -26,6 +30,8 @@ class EpisodeResult:
     timings_s: dict[str, list[float]] = field(repr=False)
     counters: dict[str, int]
     failure_mode: str | None = None
+    hit_agent_id: int | None = None
+    recording_start_s: float | None = None
     robot_xy_m: np.ndarray | None = field(default=None, repr=False)
     agents_xy_m: list[np.ndarray] | None = field(default=None, repr=False)
 
@@ -103,6 +109,8 @@ def run_episode(
         timings_s=stack.timings_s,
         counters=counters,
         failure_mode=window.classify(world.outcome),
+        hit_agent_id=window.hit_agent_id(world.outcome),
+        recording_start_s=world.recording_start_s,
         robot_xy_m=np.array(robot_xy) if keep_trace else None,
         agents_xy_m=agents_xy,
     )

@@ -25,8 +25,10 @@ Categories (checked in this order, the first that applies wins):
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -108,6 +110,12 @@ class FailureWindow:
     def add(self, record: StepRecord) -> None:
         self.steps.append(record)
 
+    def hit_agent_id(self, outcome: str) -> int | None:
+        """The agent a collision hit (:func:`hit_agent_id`); ``None`` for any other outcome."""
+        if outcome != "collision" or not self.steps:
+            return None
+        return hit_agent_id(self.steps[-1])
+
     def classify(self, outcome: str) -> str | None:
         """The failure mode of an episode that ended with ``outcome`` (``None`` on success)."""
         if outcome == "success" or not self.steps:
@@ -159,12 +167,20 @@ def _is_tracked(step: StepRecord, row: int, radius_m: float) -> bool:
     return bool(np.any(mine))
 
 
+def hit_agent_id(last: StepRecord) -> int | None:
+    """Identity of the agent nearest the robot at ``last`` (at a collision: the one hit), or
+    ``None`` with no agents."""
+    if len(last.agent_ids) == 0:
+        return None
+    distances = np.linalg.norm(last.agents_xy_m - last.robot.position, axis=1)
+    return int(last.agent_ids[np.argmin(distances)])
+
+
 def classify_collision(steps: list[StepRecord], params: ClassifierParams) -> str:
     """Failure mode of a collision; ``steps`` ends with the colliding step."""
-    last = steps[-1]
-    hit_id = int(
-        last.agent_ids[np.argmin(np.linalg.norm(last.agents_xy_m - last.robot.position, axis=1))]
-    )
+    hit_id = hit_agent_id(steps[-1])
+    if hit_id is None:
+        return "other"
 
     seen = missed = 0
     for s in steps[-params.miss_window_steps :]:
@@ -191,6 +207,32 @@ def classify_collision(steps: list[StepRecord], params: ClassifierParams) -> str
         if from_behind and faster:
             return "overtaking_agent"
     return "other"
+
+
+def people_hit(episodes: Iterable[Mapping[str, Any]]) -> dict[str, int] | None:
+    """Recorded crowds: the number of collisions with each person, most hit first.
+
+    ``episodes`` are per-episode records (``outcome``, ``hit_agent_id``, ``recording_start_s``).
+    Episodes of a recorded crowd replay overlapping stretches of one recording, so one hard
+    encounter can fail many of them: counted by person, the collisions say how many distinct
+    encounters fail. Keys are the person ids of the recording (as strings, for JSON). ``None``
+    for a random crowd, whose agent ids mean nothing across episodes, and for records from
+    before these fields existed.
+    """
+    records = list(episodes)
+    if not records or any(e.get("recording_start_s") is None for e in records):
+        return None
+    counts = Counter(
+        int(e["hit_agent_id"])
+        for e in records
+        if e["outcome"] == "collision" and e.get("hit_agent_id") is not None
+    )
+    return {str(person): n for person, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))}
+
+
+def format_people_hit(counts: Mapping[str, int]) -> str:
+    """``"189 (6), 281 (4), 47"``: the people hit, with the count where above one."""
+    return ", ".join(f"{p} ({n})" if n > 1 else p for p, n in counts.items()) or "none"
 
 
 def classify_timeout(steps: list[StepRecord], params: ClassifierParams) -> str:

@@ -63,7 +63,6 @@ class Crossing(GoalBox):
     mirrored: bool = False
 
 
-
 def draw_crossing(scenario: Scenario, rng: np.random.Generator) -> Crossing:
     """The crossing of an episode of a recorded crowd: direction and start time.
 
@@ -226,6 +225,14 @@ class CrowdWorld:
         return self.crossing.goal_xy_m
 
     @property
+    def recording_start_s(self) -> float | None:
+        """Recorded crowds: the time in the recording (its own clock, s) at which this episode
+        began; ``None`` for a random crowd. Episodes that overlap in it replay the same people."""
+        if self._grid is None:
+            return None
+        return round(self._grid.start_s + self.crossing.start_step * self._grid.dt_s, 6)
+
+    @property
     def time_s(self) -> float:
         """Simulated time: ``step_index * dt_s`` (not accumulated, so it never drifts)."""
         return self.step_index * self.scenario.dt_s
@@ -309,9 +316,7 @@ class CrowdWorld:
             self.outcome = "timeout"
         return self.outcome
 
-    def _recorded_people(
-        self, step: int
-    ) -> tuple[npt.NDArray[np.int64], FloatArray, FloatArray]:
+    def _recorded_people(self, step: int) -> tuple[npt.NDArray[np.int64], FloatArray, FloatArray]:
         """Ids, positions and velocities of the people at episode step ``step``.
 
         The velocity is that of the segment to the next grid sample (zero for a person's last).

@@ -8,7 +8,13 @@ import math
 import pytest
 
 from hdagap_bringup.cli import main
-from hdagap_bringup.compare import compare_reports, load_side, mcnemar_p, rate_interval
+from hdagap_bringup.compare import (
+    compare_reports,
+    format_comparison,
+    load_side,
+    mcnemar_p,
+    rate_interval,
+)
 
 Z95 = 1.959963984540054
 
@@ -149,6 +155,35 @@ def test_a_report_that_does_not_name_its_machine_gets_its_own_note(tmp_path):
     assert not any("different machines" in n for n in notes)
     same = compare_reports(load_side([new]), load_side([_report(tmp_path / "n2.json", [S, C])]))
     assert same["notes"] == []
+
+
+def test_a_recorded_crowd_comparison_counts_the_people_hit_on_each_side(tmp_path):
+    def recorded(path, hits, seed=0):
+        report = _report(path, [C if h is not None else S for h in hits], seed=seed)
+        document = json.loads(report.read_text())
+        for e, h in zip(document["per_episode"], hits, strict=True):
+            e.update(hit_agent_id=h, recording_start_s=400.0 + e["index"])
+        report.write_text(json.dumps(document))
+        return report
+
+    before = [
+        recorded(tmp_path / "b0.json", [189, None, 189]),
+        recorded(tmp_path / "b1.json", [None, 7], seed=1),
+    ]
+    after = [
+        recorded(tmp_path / "a0.json", [None, None, 189]),
+        recorded(tmp_path / "a1.json", [None, None], seed=1),
+    ]
+    result = compare_reports(load_side(before), load_side(after))
+    assert result["before"]["people_hit"] == {"189": 2, "7": 1}
+    assert result["after"]["people_hit"] == {"189": 1}
+    assert "before 189 (2), 7; after 189." in format_comparison(result)
+    # Synthetic crowds (no recording_start_s) have no such line.
+    plain = compare_reports(
+        load_side([_report(tmp_path / "p.json", [S, C])]),
+        load_side([_report(tmp_path / "q.json", [C, C])]),
+    )
+    assert "people_hit" not in plain["before"] and "People hit" not in format_comparison(plain)
 
 
 def test_compare_command_prints_the_table_and_writes_json(tmp_path, capsys):

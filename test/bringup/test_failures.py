@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hdagap_bringup.failures import ClassifierParams, FailureWindow, StepRecord
+from hdagap_bringup.failures import (
+    ClassifierParams,
+    FailureWindow,
+    StepRecord,
+    format_people_hit,
+    people_hit,
+)
 from hdagap_msgs_py.types import RobotState
 
 PARAMS = ClassifierParams(dt_s=0.1, sensor_range_m=0.2, agent_radius_m=0.05, v_max_mps=0.02)
@@ -80,3 +86,33 @@ def test_faster_agent_from_behind_is_an_overtaking_agent() -> None:
 def test_timeouts(robot_vel: tuple[float, float], agents: list, expected: str) -> None:
     window = _window(robot_vel, agents, [(robot_vel[0], 0.0)])
     assert window.classify("timeout") == expected
+
+
+def test_a_collision_names_the_agent_it_hit() -> None:
+    # Agent 1 is hit head-on; agent 0 passes well to the side.
+    window = _window((0.02, 0.0), [(0.0, 0.15), (0.17, 0.0)], [(0.0, 0.0), (-0.02, 0.0)])
+    assert window.hit_agent_id("collision") == 1
+    assert window.hit_agent_id("success") is None and window.hit_agent_id("timeout") is None
+    assert FailureWindow(PARAMS).hit_agent_id("collision") is None
+
+
+def test_people_hit_counts_collisions_per_recorded_person() -> None:
+    def episode(outcome: str, person: int | None, start: float | None = 100.0) -> dict:
+        return {"outcome": outcome, "hit_agent_id": person, "recording_start_s": start}
+
+    records = [
+        episode("collision", 281),
+        episode("success", None),
+        episode("collision", 189),
+        episode("collision", 281),
+        episode("timeout", None),
+        episode("collision", 47),
+    ]
+    assert people_hit(records) == {"281": 2, "47": 1, "189": 1}
+    assert format_people_hit(people_hit(records)) == "281 (2), 47, 189"
+    assert people_hit([episode("success", None)]) == {}
+    assert format_people_hit({}) == "none"
+    # A random crowd's agent ids are per episode, and old reports lack the fields.
+    assert people_hit([episode("collision", 3, start=None)]) is None
+    assert people_hit([{"outcome": "collision"}]) is None
+    assert people_hit([]) is None

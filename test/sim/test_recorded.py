@@ -112,6 +112,20 @@ def test_recorded_world_replays_people_and_checks_collisions_at_robot_plus_perso
             assert world.outcome == "timeout" and world.min_clearance_m >= 0
 
 
+def test_an_episode_names_where_in_the_recording_it_begins() -> None:
+    sc = get_scenario("eth")
+    rec = load_recording("eth")
+    for seed in range(4):
+        world = CrowdWorld(sc, seed)
+        start = world.recording_start_s
+        assert start is not None and rec.time_s.min() <= start <= rec.time_s.max()
+        # The people at time 0 are those whose rows span that moment of the recording (a person
+        # walking in joins before their first row; none is replayed after their last).
+        for person in world.agent_ids:
+            assert start <= rec.time_s[rec.ped_id == person].max() + 1e-9
+    assert CrowdWorld(get_scenario("paper-20"), 0).recording_start_s is None
+
+
 def test_recorded_scan_sees_people_at_their_radius() -> None:
     sc = get_scenario("hotel")
     world = CrowdWorld(sc, 3)
