@@ -264,13 +264,16 @@ def format_comparison(result: dict[str, Any]) -> str:
         "(Episodes as `seed#index`. p: how likely a split of the changed episodes at least this "
         "uneven is if the change did nothing.)",
     ]
-    if "people_hit" in b and "people_hit" in a:
+    hit = [
+        f"{label} {format_people_hit(side['people_hit'])}"
+        for label, side in (("before", b), ("after", a))
+        if "people_hit" in side
+    ]
+    if hit:
         lines += [
             "",
             "People hit (the recording's person ids; collisions in brackets where more than "
-            "one; episodes replaying one encounter fail together): "
-            f"before {format_people_hit(b['people_hit'])}; "
-            f"after {format_people_hit(a['people_hit'])}.",
+            "one; episodes replaying one encounter fail together): " + "; ".join(hit) + ".",
         ]
     lines += [f"Note: {n}." for n in result["notes"]]
     return "\n".join(lines)

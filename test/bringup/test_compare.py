@@ -184,6 +184,14 @@ def test_a_recorded_crowd_comparison_counts_the_people_hit_on_each_side(tmp_path
         load_side([_report(tmp_path / "q.json", [C, C])]),
     )
     assert "people_hit" not in plain["before"] and "People hit" not in format_comparison(plain)
+    # A report from before the fields existed: only the side that has them is counted.
+    old = json.loads(before[0].read_text())
+    for e in old["per_episode"]:
+        del e["hit_agent_id"], e["recording_start_s"]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    mixed = compare_reports(load_side([tmp_path / "old.json"]), load_side([after[0]]))
+    assert "people_hit" not in mixed["before"]
+    assert "one encounter fail together): after 189." in format_comparison(mixed)
 
 
 def test_compare_command_prints_the_table_and_writes_json(tmp_path, capsys):
