@@ -115,14 +115,22 @@ def test_recorded_world_replays_people_and_checks_collisions_at_robot_plus_perso
 def test_an_episode_names_where_in_the_recording_it_begins() -> None:
     sc = get_scenario("eth")
     rec = load_recording("eth")
+    matched = 0
     for seed in range(4):
         world = CrowdWorld(sc, seed)
         start = world.recording_start_s
         assert start is not None and rec.time_s.min() <= start <= rec.time_s.max()
-        # The people at time 0 are those whose rows span that moment of the recording (a person
+        # Everyone recorded at that moment is where the recording puts them then (a person
         # walking in joins before their first row; none is replayed after their last).
-        for person in world.agent_ids:
-            assert start <= rec.time_s[rec.ped_id == person].max() + 1e-9
+        for person, xy in zip(world.agent_ids, world.agent_xy_m, strict=True):
+            rows = rec.ped_id == person
+            t = rec.time_s[rows]
+            assert start <= t.max() + 1e-9
+            if t.min() <= start:
+                expected = [np.interp(start, t, rec.xy_m[rows, axis]) for axis in (0, 1)]
+                np.testing.assert_allclose(xy, expected, atol=1e-9)
+                matched += 1
+    assert matched >= 10
     assert CrowdWorld(get_scenario("paper-20"), 0).recording_start_s is None
 
 
