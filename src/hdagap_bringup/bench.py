@@ -27,7 +27,12 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from hdagap_bringup.compare import OUTCOMES, outcome_intervals
+from hdagap_bringup.compare import (
+    BLOCK_S,
+    OUTCOMES,
+    outcome_block_intervals,
+    outcome_intervals,
+)
 from hdagap_bringup.episode import episode_seed, run_episode
 from hdagap_bringup.failures import FAILURE_MODES, format_people_hit, people_hit
 from hdagap_bringup.peers import PEERS, PeerParams
@@ -96,6 +101,7 @@ def aggregate(episodes: list[dict[str, Any]], timings: dict[str, list[float]]) -
     for o in OUTCOMES:
         report[f"{o}_rate"] = outcomes.count(o) / n if n else 0.0
     report.update(outcome_intervals(outcomes))
+    report.update(outcome_block_intervals(episodes) or {})
     report["mean_steps_success"] = float(np.mean(success_steps)) if success_steps else None
     report["mean_time_to_goal_s"] = float(np.mean(success_times)) if success_times else None
     report["min_separation"] = float(np.median(clearances)) if clearances else None
@@ -235,7 +241,23 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
             "People hit (the recording's person ids; collisions in brackets where more than "
             "one): " + "; ".join(hit),
         ]
+    blocks = [
+        f"{mode}: success {_block(r['success_block_ci95'])}, "
+        f"collision {_block(r['collision_block_ci95'])}"
+        for mode, r in reports.items()
+        if "success_block_ci95" in r
+    ]
+    if blocks:
+        lines += [
+            "",
+            f"95 % intervals resampling {BLOCK_S:g} s blocks of the recording (episodes that "
+            "start close together replay the same people): " + "; ".join(blocks),
+        ]
     return "\n".join(lines)
+
+
+def _block(ci: list[float] | None) -> str:
+    return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}] %" if ci else "-"
 
 
 def _interval(report: dict[str, Any]) -> str:

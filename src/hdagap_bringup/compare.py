@@ -12,6 +12,13 @@ two reports can differ by a few episodes by chance alone. Two tools answer that:
   Pairing is what makes it sharp: the episodes both sides succeed or fail in carry no
   information about the difference and do not dilute it.
 
+Both treat episodes as independent trials. Those of a recorded crowd are not: they replay
+overlapping stretches of one recording, and episodes that start a few seconds apart meet the same
+people, so one hard encounter fails several of them. For recorded crowds
+:func:`block_interval` therefore also resamples whole blocks of the recording (``BLOCK_S``
+seconds by where each episode starts; a cluster bootstrap, ``scipy.stats.bootstrap``): the
+``*_block_ci95`` of each report and side, and in a comparison the interval of the change.
+
 Pure (scipy), no ROS.
 """
 
@@ -23,12 +30,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from scipy.stats import binomtest
+import numpy as np
+from scipy.stats import binomtest, bootstrap
 
 from hdagap_bringup.failures import format_people_hit, people_hit
 
 OUTCOMES = ("success", "collision", "timeout")
 CONFIDENCE = 0.95
+BLOCK_S = 30.0
+"""Length of the recording blocks :func:`block_interval` resamples, s. An ETH or Hotel crossing
+takes 10-15 s, so episodes that start more than one block apart rarely meet the same people; on
+eth's 2400 episodes of seeds 0-23, blocks of 10 to 60 s give about the same interval."""
+BOOTSTRAP_RESAMPLES = 4000
+BOOTSTRAP_SEED = 0
+"""The block bootstrap is seeded: the same reports give the same intervals."""
 
 
 def rate_interval(count: int, n: int, confidence: float = CONFIDENCE) -> list[float] | None:
@@ -45,6 +60,65 @@ def outcome_intervals(outcomes: Sequence[str]) -> dict[str, list[float] | None]:
     """``{"success_ci95": [lo, hi], ...}`` for a mode's episode outcomes."""
     n = len(outcomes)
     return {f"{o}_ci95": rate_interval(list(outcomes).count(o), n) for o in OUTCOMES}
+
+
+def block_interval(
+    starts_s: Sequence[float],
+    values: Sequence[float],
+    *,
+    block_s: float = BLOCK_S,
+    confidence: float = CONFIDENCE,
+) -> list[float] | None:
+    """Interval of the mean of per-episode ``values`` when episodes that start in the same
+    ``block_s`` of a recording (``starts_s``, the recording's clock) are not independent.
+
+    The episodes are grouped into blocks, and the blocks (their sums and episode counts) are
+    resampled with replacement, the mean taken over the episodes drawn: a percentile cluster
+    bootstrap (``scipy.stats.bootstrap``, seeded, ``BOOTSTRAP_RESAMPLES`` resamples). ``values``
+    are 1 / 0 for a rate, or an after-minus-before difference of a paired comparison.
+
+    Returns:
+        ``[low, high]``, or ``None`` with fewer than two blocks (nothing to resample).
+
+    Raises:
+        ValueError: ``starts_s`` and ``values`` of different lengths, or ``block_s <= 0``.
+    """
+    starts = np.asarray(starts_s, dtype=float)
+    vals = np.asarray(values, dtype=float)
+    if starts.shape != vals.shape:
+        raise ValueError(f"{len(starts)} start times for {len(vals)} values")
+    if not block_s > 0:
+        raise ValueError(f"block_s must be > 0, got {block_s}")
+    _, block = np.unique(np.floor(starts / block_s), return_inverse=True)
+    if len(starts) == 0 or block.max() == 0:
+        return None
+    sums = np.bincount(block, weights=vals)
+    counts = np.bincount(block).astype(float)
+    ci = bootstrap(
+        (sums, counts),
+        lambda s, n, axis=-1: s.sum(axis=axis) / n.sum(axis=axis),
+        paired=True,
+        vectorized=True,
+        method="percentile",
+        confidence_level=confidence,
+        n_resamples=BOOTSTRAP_RESAMPLES,
+        random_state=np.random.default_rng(BOOTSTRAP_SEED),
+    ).confidence_interval
+    return [round(float(ci.low), 4), round(float(ci.high), 4)]
+
+
+def outcome_block_intervals(
+    episodes: Sequence[dict[str, Any]],
+) -> dict[str, list[float] | None] | None:
+    """``{"success_block_ci95": [lo, hi], ...}`` of a recorded crowd's episode records
+    (``outcome``, ``recording_start_s``); ``None`` when they are not a recorded crowd's."""
+    if not episodes or any(e.get("recording_start_s") is None for e in episodes):
+        return None
+    starts = [e["recording_start_s"] for e in episodes]
+    return {
+        f"{o}_block_ci95": block_interval(starts, [e["outcome"] == o for e in episodes])
+        for o in OUTCOMES
+    }
 
 
 def mcnemar_p(gained: int, lost: int) -> float:
@@ -153,7 +227,9 @@ def compare_reports(before: Side, after: Side) -> dict[str, Any]:
     Returns a JSON-ready dict: ``episodes``, per side its rates with ``*_ci95``, ``transitions``
     (``{before_outcome: {after_outcome: count}}``), and per outcome ``gained`` / ``lost`` (the
     episodes that became / stopped being that outcome, as ``"reportseed#index"``) with the exact
-    McNemar ``p_value``, plus ``notes`` on anything that weakens the pairing.
+    McNemar ``p_value``, plus ``notes`` on anything that weakens the pairing. For a recorded
+    crowd also each side's ``*_block_ci95`` and each outcome's ``change_block_ci95`` (the
+    after-minus-before rate; :func:`block_interval`).
 
     Raises:
         ValueError: the sides are not the same episodes (different scenarios, or an episode on
@@ -169,10 +245,16 @@ def compare_reports(before: Side, after: Side) -> dict[str, Any]:
             f"({len(only_before)} before only, {len(only_after)} after only; "
             "run both with the same --scenario, --seed and --episodes)"
         )
+    keys = sorted(before.episodes, key=lambda k: _order(before.episodes[k]))
     pairs = [
         (before.episodes[key]["outcome"], after.episodes[key]["outcome"], before.episodes[key])
-        for key in sorted(before.episodes, key=lambda k: _order(before.episodes[k]))
+        for key in keys
     ]
+    starts = [
+        before.episodes[k].get("recording_start_s", after.episodes[k].get("recording_start_s"))
+        for k in keys
+    ]
+    recorded = bool(starts) and all(t is not None for t in starts)
     n = len(pairs)
     transitions = {o: {p: 0 for p in OUTCOMES} for o in OUTCOMES}
     for b, a, _ in pairs:
@@ -196,6 +278,14 @@ def compare_reports(before: Side, after: Side) -> dict[str, Any]:
             "net": len(gained) - len(lost),
             "p_value": round(mcnemar_p(len(gained), len(lost)), 4),
         }
+        if recorded:
+            change = [float(a == outcome) - float(b == outcome) for b, a, _ in pairs]
+            result["tests"][outcome]["change_block_ci95"] = block_interval(starts, change)
+            # Both sides' intervals from the same start times: a side from before the reports
+            # recorded them is the same episodes as the other.
+            for label, column in (("before", 0), ("after", 1)):
+                hits = [pair[column] == outcome for pair in pairs]
+                result[label][f"{outcome}_block_ci95"] = block_interval(starts, hits)
     return result
 
 
@@ -233,6 +323,15 @@ def _notes(before: Side, after: Side) -> list[str]:
     return notes
 
 
+def _interval_pct(ci: list[float] | None, signed: bool = False) -> str:
+    """``[97.9, 99.6] %``; ``signed``: a change, ``[+0.4, +1.5] points``."""
+    if ci is None:
+        return "-"
+    if signed:
+        return f"[{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}] points"
+    return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}] %"
+
+
 def _rate(rate: float, ci: list[float] | None) -> str:
     interval = f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else ""
     return f"{100 * rate:.1f} %{interval}"
@@ -257,6 +356,18 @@ def format_comparison(result: dict[str, Any]) -> str:
             f"| {t['p_value']:.3g} |"
         )
     s = result["tests"]["success"]
+    if "change_block_ci95" in s:
+        lines += [
+            "",
+            f"Recorded crowd: episodes that start close together replay the same people. "
+            f"Resampling {BLOCK_S:g} s blocks of the recording instead of episodes (95 %): "
+            f"success before {_interval_pct(b['success_block_ci95'])}, after "
+            f"{_interval_pct(a['success_block_ci95'])}, its change "
+            f"{_interval_pct(s['change_block_ci95'], signed=True)}; collision before "
+            f"{_interval_pct(b['collision_block_ci95'])}, after "
+            f"{_interval_pct(a['collision_block_ci95'])}, its change "
+            f"{_interval_pct(result['tests']['collision']['change_block_ci95'], signed=True)}.",
+        ]
     lines += [
         "",
         f"Became successes: {', '.join(s['gained']) or 'none'}.",

@@ -10,7 +10,9 @@ import sys
 import numpy as np
 import pytest
 
+from hdagap_bringup.bench import aggregate, markdown_table
 from hdagap_bringup.cli import main
+from hdagap_sim.scenarios import get_scenario
 
 ARGS = [
     "bench",
@@ -139,6 +141,40 @@ def test_real_crowd_bench_runs_the_human_profile_with_fov(tmp_path):
     assert params["n_beams"] == 181 and params["fov_rad"] == pytest.approx(3.14159265)
     assert r["counters"]["plans"] > 0 and r["counters"]["tracker_tracker.confirmations"] > 0
     assert [e["outcome"] for e in r["per_episode"]] != [] and r["episodes"] == 2
+    # A recorded crowd's episodes say where in the recording they begin.
+    assert all(isinstance(e["recording_start_s"], float) for e in r["per_episode"])
+    assert "people_hit" in r and "success_block_ci95" in r
+
+
+def test_recorded_crowd_reports_count_people_and_resample_blocks():
+    def episode(i: int, outcome: str, person: int | None) -> dict:
+        return {
+            "index": i,
+            "seed": i,
+            "outcome": outcome,
+            "steps": 100,
+            "time_s": 10.0,
+            "min_clearance_m": -0.01 if outcome == "collision" else 0.3,
+            "counters": {},
+            "failure_mode": "other" if outcome == "collision" else None,
+            "hit_agent_id": person,
+            "recording_start_s": 40.0 * i,
+        }
+
+    episodes = [episode(i, "success", None) for i in range(8)]
+    episodes += [episode(8, "collision", 189), episode(9, "collision", 189)]
+    report = aggregate(episodes, {})
+    assert report["people_hit"] == {"189": 2}
+    assert report["collision_block_ci95"][0] <= 0.2 <= report["collision_block_ci95"][1]
+    assert [e["hit_agent_id"] for e in report["per_episode"]][-2:] == [189, 189]
+    table = markdown_table(get_scenario("eth"), {"full": report})
+    assert "People hit (the recording's person ids" in table and "full: 189 (2)" in table
+    assert "resampling 30 s blocks of the recording" in table
+    # A random crowd's agent ids and starts mean nothing across episodes.
+    random_crowd = [{**e, "recording_start_s": None} for e in episodes]
+    report = aggregate(random_crowd, {})
+    assert "people_hit" not in report and "collision_block_ci95" not in report
+    assert "People hit" not in markdown_table(get_scenario("paper-20"), {"full": report})
 
 
 def test_episode_index_replays_that_bench_episode(reports, capsys):

@@ -9,6 +9,7 @@ import pytest
 
 from hdagap_bringup.cli import main
 from hdagap_bringup.compare import (
+    block_interval,
     compare_reports,
     format_comparison,
     load_side,
@@ -41,6 +42,28 @@ def test_rate_interval_edges_and_bad_input():
     assert rate_interval(100, 100)[1] == 1
     with pytest.raises(ValueError, match="outside"):
         rate_interval(5, 4)
+
+
+def test_block_interval_widens_with_episodes_that_fail_together():
+    # 200 episodes in 20 blocks of 10 (one start per second); 5 blocks fail in every episode.
+    starts = [float(t) for t in range(200)]
+    failed = [(t // 10) % 4 == 0 for t in range(200)]
+    wilson = rate_interval(sum(failed), 200)
+    clustered = block_interval(starts, failed, block_s=10.0)
+    assert clustered[0] < 0.25 < clustered[1]
+    assert clustered[1] - clustered[0] > 2 * (wilson[1] - wilson[0])
+    # With every episode its own block it is the ordinary bootstrap, about as wide as Wilson's.
+    alone = block_interval(starts, failed, block_s=0.5)
+    assert alone[1] - alone[0] == pytest.approx(wilson[1] - wilson[0], rel=0.25)
+    # Seeded, and nothing to resample in one block.
+    assert block_interval(starts, failed, block_s=10.0) == clustered
+    assert block_interval(starts, failed, block_s=1000.0) is None
+    assert block_interval([], []) is None
+    assert block_interval(starts, [0.0] * 200, block_s=10.0) == [0.0, 0.0]
+    with pytest.raises(ValueError, match="start times"):
+        block_interval(starts, failed[:-1])
+    with pytest.raises(ValueError, match="block_s"):
+        block_interval(starts, failed, block_s=0.0)
 
 
 def test_mcnemar_is_the_exact_sign_test_of_the_changed_episodes():
@@ -162,7 +185,7 @@ def test_a_recorded_crowd_comparison_counts_the_people_hit_on_each_side(tmp_path
         report = _report(path, [C if h is not None else S for h in hits], seed=seed)
         document = json.loads(report.read_text())
         for e, h in zip(document["per_episode"], hits, strict=True):
-            e.update(hit_agent_id=h, recording_start_s=400.0 + e["index"])
+            e.update(hit_agent_id=h, recording_start_s=400.0 + 1000 * seed + 40 * e["index"])
         report.write_text(json.dumps(document))
         return report
 
@@ -184,6 +207,7 @@ def test_a_recorded_crowd_comparison_counts_the_people_hit_on_each_side(tmp_path
         load_side([_report(tmp_path / "q.json", [C, C])]),
     )
     assert "people_hit" not in plain["before"] and "People hit" not in format_comparison(plain)
+    assert "change_block_ci95" not in plain["tests"][S] and "blocks" not in format_comparison(plain)
     # A report from before the fields existed: only the side that has them is counted.
     old = json.loads(before[0].read_text())
     for e in old["per_episode"]:
@@ -192,6 +216,14 @@ def test_a_recorded_crowd_comparison_counts_the_people_hit_on_each_side(tmp_path
     mixed = compare_reports(load_side([tmp_path / "old.json"]), load_side([after[0]]))
     assert "people_hit" not in mixed["before"]
     assert "one encounter fail together): after 189." in format_comparison(mixed)
+    # The block intervals: each side's, and the change's, from the paired episodes' starts
+    # (the old side's taken from the new side's records of the same episodes).
+    assert "success_block_ci95" in mixed["before"] and "change_block_ci95" in mixed["tests"][C]
+    lo, hi = result["tests"][S]["change_block_ci95"]
+    assert 0 <= lo <= hi <= 1 and hi > 0
+    same = compare_reports(load_side(before), load_side(before))
+    assert same["tests"][C]["change_block_ci95"] == [0.0, 0.0]
+    assert "Resampling 30 s blocks of the recording" in format_comparison(result)
 
 
 def test_compare_command_prints_the_table_and_writes_json(tmp_path, capsys):
