@@ -19,7 +19,7 @@ people, so one hard encounter fails several of them. For recorded crowds
 seconds by where each episode starts; a cluster bootstrap, ``scipy.stats.bootstrap``): the
 ``*_block_ci95`` of each report and side, and in a comparison the interval of the change.
 
-Pure (scipy), no ROS.
+Pure (numpy, scipy), no ROS.
 """
 
 from __future__ import annotations
