@@ -240,9 +240,21 @@ def _modes_of(document: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return {document["mode"]: document}
 
 
+def _rate_interval(report: dict[str, Any], outcome: str, rate: float) -> list[float] | None:
+    """The interval to draw for one rate: the block interval if the report has one, else
+    Wilson's from its episode count (``None`` without either)."""
+    block = report.get(f"{outcome}_block_ci95")
+    if block is not None:
+        return list(block)
+    n = report.get("episodes")
+    return rate_interval(round(rate * n), n) if n else None
+
+
 def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
     """Success and collision rates, one group of bars per scenario and mode, with their 95 %
-    Wilson intervals where a report gives its episode count; saved as PNG.
+    intervals, saved as PNG: a recorded crowd's block intervals (``*_block_ci95``, which count
+    that its episodes replay overlapping stretches of one recording), otherwise the Wilson
+    interval where a report gives its episode count.
 
     Args:
         documents: ``bench`` JSON reports (one scenario each, one or several modes).
@@ -251,13 +263,20 @@ def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
     Raises:
         ValueError: no documents, or one that is not a ``bench`` report.
     """
-    groups: list[tuple[str, float, float, int | None]] = []
+    groups: list[tuple[str, float, float]] = []
+    intervals: list[tuple[list[float] | None, list[float] | None]] = []
     for document in documents:
         try:
             for mode, report in _modes_of(document).items():
                 label = f"{document['scenario']}\n{mode}"
-                rates = (report["success_rate"], report["collision_rate"])
-                groups.append((label, *rates, report.get("episodes")))
+                success, collision = report["success_rate"], report["collision_rate"]
+                groups.append((label, success, collision))
+                intervals.append(
+                    (
+                        _rate_interval(report, "success", success),
+                        _rate_interval(report, "collision", collision),
+                    )
+                )
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a bench report (missing {exc})") from None
     if not groups:
@@ -269,17 +288,16 @@ def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
     collision = np.array([g[2] for g in groups]) * 100
     ax.bar(x - 0.2, success, 0.4, color=GOAL_COLOR, label="success")
     ax.bar(x + 0.2, collision, 0.4, color=PATH_COLOR, label="collision")
-    # 95 % Wilson intervals, for reports that say how many episodes they rest on.
     for offset, column in ((-0.2, 1), (0.2, 2)):
-        for xi, group in zip(x, groups, strict=True):
-            n = group[3]
-            if n:
-                low, high = rate_interval(round(group[column] * n), n)
+        for xi, group, cis in zip(x, groups, intervals, strict=True):
+            if cis[column - 1] is not None:
+                low, high = cis[column - 1]
                 rate = 100 * group[column]
                 ax.errorbar(
                     xi + offset,
                     rate,
-                    yerr=[[rate - 100 * low], [100 * high - rate]],
+                    # A percentile bootstrap need not contain the rate itself.
+                    yerr=[[max(rate - 100 * low, 0.0)], [max(100 * high - rate, 0.0)]],
                     color="black",
                     capsize=3,
                     linewidth=0.8,

@@ -136,6 +136,11 @@ def test_bench_summary_draws_the_wilson_interval_of_each_rate(tmp_path: Path) ->
     # 5 and 95 of 100 episodes, in %: the Wilson interval, not the rate +- a normal error.
     assert spans == pytest.approx([2.15, 11.18, 88.82, 97.85], abs=0.01)
     assert not plot_benchmark([doc], tmp_path / "no_n.png").axes[0].collections
+    # A recorded crowd's block intervals, where the report has them, are drawn instead.
+    blocks = {"success_block_ci95": [0.9, 0.99], "collision_block_ci95": [0.01, 0.1]}
+    fig = plot_benchmark([{**doc, "episodes": 100, **blocks}], tmp_path / "blocks.png")
+    bars = [c.get_segments()[0] for c in fig.axes[0].collections]
+    assert sorted(float(end[1]) for seg in bars for end in seg) == pytest.approx([1, 10, 90, 99])
 
 
 def test_plot_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
