@@ -30,6 +30,7 @@ from tqdm import tqdm
 from hdagap_bringup.compare import (
     BLOCK_S,
     OUTCOMES,
+    format_interval,
     outcome_block_intervals,
     outcome_intervals,
 )
@@ -242,8 +243,8 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
             "one): " + "; ".join(hit),
         ]
     blocks = [
-        f"{mode}: success {_block(r['success_block_ci95'])}, "
-        f"collision {_block(r['collision_block_ci95'])}"
+        f"{mode}: success {format_interval(r['success_block_ci95'])}, "
+        f"collision {format_interval(r['collision_block_ci95'])}"
         for mode, r in reports.items()
         if "success_block_ci95" in r
     ]
@@ -254,10 +255,6 @@ def markdown_table(scenario: Scenario, reports: dict[str, dict[str, Any]]) -> st
             "start close together replay the same people): " + "; ".join(blocks),
         ]
     return "\n".join(lines)
-
-
-def _block(ci: list[float] | None) -> str:
-    return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}] %" if ci else "-"
 
 
 def _interval(report: dict[str, Any]) -> str:

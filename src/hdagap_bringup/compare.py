@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import binomtest, bootstrap
 
-from hdagap_bringup.failures import format_people_hit, people_hit
+from hdagap_bringup.failures import format_people_hit, of_recorded_crowd, people_hit
 
 OUTCOMES = ("success", "collision", "timeout")
 CONFIDENCE = 0.95
@@ -112,7 +112,7 @@ def outcome_block_intervals(
 ) -> dict[str, list[float] | None] | None:
     """``{"success_block_ci95": [lo, hi], ...}`` of a recorded crowd's episode records
     (``outcome``, ``recording_start_s``); ``None`` when they are not a recorded crowd's."""
-    if not episodes or any(e.get("recording_start_s") is None for e in episodes):
+    if not of_recorded_crowd(episodes):
         return None
     starts = [e["recording_start_s"] for e in episodes]
     return {
@@ -323,7 +323,7 @@ def _notes(before: Side, after: Side) -> list[str]:
     return notes
 
 
-def _interval_pct(ci: list[float] | None, signed: bool = False) -> str:
+def format_interval(ci: list[float] | None, signed: bool = False) -> str:
     """``[97.9, 99.6] %``; ``signed``: a change, ``[+0.4, +1.5] points``."""
     if ci is None:
         return "-"
@@ -361,12 +361,12 @@ def format_comparison(result: dict[str, Any]) -> str:
             "",
             f"Recorded crowd: episodes that start close together replay the same people. "
             f"Resampling {BLOCK_S:g} s blocks of the recording instead of episodes (95 %): "
-            f"success before {_interval_pct(b['success_block_ci95'])}, after "
-            f"{_interval_pct(a['success_block_ci95'])}, its change "
-            f"{_interval_pct(s['change_block_ci95'], signed=True)}; collision before "
-            f"{_interval_pct(b['collision_block_ci95'])}, after "
-            f"{_interval_pct(a['collision_block_ci95'])}, its change "
-            f"{_interval_pct(result['tests']['collision']['change_block_ci95'], signed=True)}.",
+            f"success before {format_interval(b['success_block_ci95'])}, after "
+            f"{format_interval(a['success_block_ci95'])}, its change "
+            f"{format_interval(s['change_block_ci95'], signed=True)}; collision before "
+            f"{format_interval(b['collision_block_ci95'])}, after "
+            f"{format_interval(a['collision_block_ci95'])}, its change "
+            f"{format_interval(result['tests']['collision']['change_block_ci95'], signed=True)}.",
         ]
     lines += [
         "",

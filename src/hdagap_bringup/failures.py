@@ -26,7 +26,7 @@ Categories (checked in this order, the first that applies wins):
 from __future__ import annotations
 
 from collections import Counter, deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -209,6 +209,13 @@ def classify_collision(steps: list[StepRecord], params: ClassifierParams) -> str
     return "other"
 
 
+def of_recorded_crowd(records: Sequence[Mapping[str, Any]]) -> bool:
+    """Whether per-episode records are a recorded crowd's: there are some, and each names where
+    in the recording it began (``recording_start_s``; records from before that field existed
+    do not)."""
+    return bool(records) and all(e.get("recording_start_s") is not None for e in records)
+
+
 def people_hit(episodes: Iterable[Mapping[str, Any]]) -> dict[str, int] | None:
     """Recorded crowds: the number of collisions with each person, most hit first.
 
@@ -220,7 +227,7 @@ def people_hit(episodes: Iterable[Mapping[str, Any]]) -> dict[str, int] | None:
     before these fields existed.
     """
     records = list(episodes)
-    if not records or any(e.get("recording_start_s") is None for e in records):
+    if not of_recorded_crowd(records):
         return None
     counts = Counter(
         int(e["hit_agent_id"])
