@@ -599,9 +599,10 @@ def _cmd_run(args: argparse.Namespace, scenario: Scenario) -> int:
         r = outcome.result
         wall = max(r["wall_s"], 1e-9)
         print(
-            f"{label}: {r['outcome']} after {r['steps']} steps ({r['time_s']:.1f} s sim, "
-            f"{r['wall_s']:.1f} s wall, {r['steps'] / wall:.0f} steps/s), "
-            f"min clearance {r['min_clearance_m']:.4f} m"
+            f"{label}: {r['outcome']}{_failure_text(r.get('failure_mode'))} after {r['steps']} "
+            f"steps ({r['time_s']:.1f} s sim, {r['wall_s']:.1f} s wall, "
+            f"{r['steps'] / wall:.0f} steps/s){_recording_text(r.get('recording_start_s'))}, "
+            f"min clearance {r['min_clearance_m']:.4f} m{_hit_text(r.get('hit_agent_id'))}"
         )
         print(_latency_line(r["latency_s"]))
     elif outcome.interrupted:
@@ -918,6 +919,9 @@ def _graph_benchmark(
                 "steps": r["steps"],
                 "time_s": r["time_s"],
                 "min_clearance_m": r["min_clearance_m"],
+                "failure_mode": r["failure_mode"],
+                "hit_agent_id": r["hit_agent_id"],
+                "recording_start_s": r["recording_start_s"],
                 "counters": counters,
             }
         )
@@ -969,18 +973,30 @@ def _cmd_episode(args: argparse.Namespace, scenario: Scenario) -> int:
         )
     params = bench_policy_params(scenario, args.mode, args.params)
     result = run_episode(scenario, seed, params, oracle_tracks=args.oracle_tracks)
-    mode = f" ({result.failure_mode})" if result.failure_mode else ""
-    hit = f", hit agent {result.hit_agent_id}" if result.hit_agent_id is not None else ""
-    start = (
-        f", from {result.recording_start_s:.1f} s of the recording"
-        if result.recording_start_s is not None
-        else ""
-    )
     print(
-        f"{scenario.name} {name}: {result.outcome}{mode} after {result.steps} steps "
-        f"({result.time_s:.1f} s sim){start}, min clearance {result.min_clearance_m:.4f} m{hit}"
+        f"{scenario.name} {name}: {result.outcome}{_failure_text(result.failure_mode)} after "
+        f"{result.steps} steps ({result.time_s:.1f} s sim)"
+        f"{_recording_text(result.recording_start_s)}, "
+        f"min clearance {result.min_clearance_m:.4f} m{_hit_text(result.hit_agent_id)}"
     )
     return 0 if result.outcome == "success" else 1
+
+
+def _failure_text(failure_mode: str | None) -> str:
+    """`` (converging_trap)`` after a failure's outcome; nothing for a success."""
+    return f" ({failure_mode})" if failure_mode else ""
+
+
+def _recording_text(recording_start_s: float | None) -> str:
+    """Where in the recording a recorded crowd's episode began; nothing for a random crowd."""
+    if recording_start_s is None:
+        return ""
+    return f", from {recording_start_s:.1f} s of the recording"
+
+
+def _hit_text(hit_agent_id: int | None) -> str:
+    """The agent a collision hit; nothing for any other outcome."""
+    return f", hit agent {hit_agent_id}" if hit_agent_id is not None else ""
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from hdagap_bringup import oracle
-from hdagap_bringup.failures import ClassifierParams, FailureWindow, StepRecord
+from hdagap_bringup.failures import FailureWindow
 from hdagap_bringup.peers import PeerParams, PeerStack
 from hdagap_bringup.stack import NavigationStack, StackParams
 from hdagap_sim.scenarios import Scenario
@@ -71,26 +71,11 @@ def run_episode(
     oracle.install(stack, world, oracle_tracks, scenario.agent_radius_m)
     robot_xy = [world.robot.position]
     agents_xy = [world.agent_xy_m.copy()] if keep_trace else None
-    window = FailureWindow(
-        ClassifierParams(
-            dt_s=scenario.dt_s,
-            sensor_range_m=scenario.sensor_range_m,
-            agent_radius_m=scenario.agent_radius_m,
-            v_max_mps=scenario.v_max_mps,
-        )
-    )
+    window = FailureWindow.for_scenario(scenario)
     while world.outcome == "running":
         cmd = stack.step(world.scan(), world.odometry())
         world.step(cmd)
-        window.add(
-            StepRecord(
-                robot=world.robot,
-                agents_xy_m=world.agent_xy_m.copy(),
-                agents_vel_mps=world.agent_vel_mps.copy(),
-                agent_ids=world.agent_ids.copy(),
-                tracks_xy_m=np.column_stack([stack.tracks["x"], stack.tracks["y"]]),
-            )
-        )
+        window.add_world(world, np.column_stack([stack.tracks["x"], stack.tracks["y"]]))
         robot_xy.append(world.robot.position)
         if agents_xy is not None:
             agents_xy.append(world.agent_xy_m.copy())

@@ -28,11 +28,15 @@ from __future__ import annotations
 from collections import Counter, deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, RobotState
+
+if TYPE_CHECKING:
+    from hdagap_sim.scenarios import Scenario
+    from hdagap_sim.world import CrowdWorld
 
 FAILURE_MODES = (
     "tracking_miss",
@@ -107,8 +111,33 @@ class FailureWindow:
         self.params = params
         self.steps: deque[StepRecord] = deque(maxlen=params.window_steps)
 
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> FailureWindow:
+        """A window with the classifier's thresholds in ``scenario``'s units."""
+        return cls(
+            ClassifierParams(
+                dt_s=scenario.dt_s,
+                sensor_range_m=scenario.sensor_range_m,
+                agent_radius_m=scenario.agent_radius_m,
+                v_max_mps=scenario.v_max_mps,
+            )
+        )
+
     def add(self, record: StepRecord) -> None:
         self.steps.append(record)
+
+    def add_world(self, world: CrowdWorld, tracks_xy_m: FloatArray) -> None:
+        """Record ``world`` as a step left it, with the centres of the tracks the stack used
+        for that step ((m, 2))."""
+        self.add(
+            StepRecord(
+                robot=world.robot,
+                agents_xy_m=world.agent_xy_m.copy(),
+                agents_vel_mps=world.agent_vel_mps.copy(),
+                agent_ids=world.agent_ids.copy(),
+                tracks_xy_m=np.asarray(tracks_xy_m, dtype=float).reshape(-1, 2),
+            )
+        )
 
     def hit_agent_id(self, outcome: str) -> int | None:
         """The agent a collision hit (:func:`hit_agent_id`); ``None`` for any other outcome."""

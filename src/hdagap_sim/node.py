@@ -19,8 +19,11 @@ visible, the simulator's writers matched by their readers, each node's readers m
 writer of their topics, as the node reports on
 :data:`~hdagap_msgs_py.topics.READERS_MATCHED_TOPIC`, and, with the recorder among them, every
 writer of theirs matched by the recorder), then ``settle_s`` for discovery among them. At
-the end of the episode it writes ``result_file`` (outcome, trajectory, latencies) and exits 0; a
-node that does not answer within ``lockstep_timeout_s`` ends the run with exit code 3. The
+the end of the episode it writes ``result_file`` (outcome, trajectory, latencies and, for a
+failure, its mode and the agent a collision hit) and exits 0; a node that does not answer within
+``lockstep_timeout_s`` ends the run with exit code 3. To classify failures as the in-process
+benchmark does (:mod:`hdagap_bringup.failures`) it reads ``/hdagap/tracks`` too, after the fact
+and for evaluation only: what the stack tracked at each step next to the ground truth. The
 latency of a step is the wall time from its scan's publication to the arrival on ``/cmd_vel`` of
 the command computed from it (the stamped copy, which follows it, names the step; a repeated
 step is not timed).
@@ -34,12 +37,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan, PointCloud2
 from std_msgs.msg import Float64, String
 
+from hdagap_bringup.failures import FailureWindow
 from hdagap_bringup.graph import (
     NODES,
     PLANNER_DONE_TOPIC,
@@ -63,8 +68,9 @@ from hdagap_msgs_py.topics import (
     READERS_MATCHED_TOPIC,
     RELIABLE_QOS,
     SCAN,
+    TRACKS,
 )
-from hdagap_msgs_py.types import STOP, VelocityCommand
+from hdagap_msgs_py.types import STOP, FloatArray, VelocityCommand
 from hdagap_msgs_py.wire import ns_from_s
 from hdagap_sim.world import CrowdWorld
 
@@ -98,6 +104,8 @@ class SimNode(GraphNode):
         self.stamped_cmd_sub = self.subscribe(
             TwistStamped, STAMPED_CMD_TOPIC, self.on_stamped_cmd, RELIABLE_QOS
         )
+        # Evaluation only (the failure classifier): nothing read here goes back to the stack.
+        self.subscribe(PointCloud2, TRACKS, self.on_tracks)
         self.done_sub = (
             self.subscribe(Clock, PLANNER_DONE_TOPIC, self.on_planner_done, RELIABLE_QOS)
             if self.wait_for_planner
@@ -131,6 +139,8 @@ class SimNode(GraphNode):
         self.robot_xy_m: list[list[float]] = [self.world.robot.position.tolist()]
         self.yaw_rate_radps = 0.0
         self.started_wall = 0.0
+        self.failures = FailureWindow.for_scenario(self.scenario)
+        self.tracks_xy_m: dict[int, FloatArray] = {}
         self.goal_pub.publish(codecs.encode_goal(self.world.goal_xy_m, 0))
 
     # --- callbacks ---
@@ -153,6 +163,20 @@ class SimNode(GraphNode):
             self.latency_s.append(arrived - published)
         if stamp_ns == self.step_ns:
             self.answer = cmd
+
+    def on_tracks(self, msg: PointCloud2) -> None:
+        tracks = codecs.decode_tracks(msg)
+        self.tracks_xy_m[codecs.ns_of(msg.header.stamp)] = np.column_stack(
+            [tracks["x"], tracks["y"]]
+        )
+        while len(self.tracks_xy_m) > LATENCY_BACKLOG:
+            del self.tracks_xy_m[min(self.tracks_xy_m)]
+
+    def tracks_of_step(self) -> FloatArray:
+        """Centres of the tracks computed from this step's scan; if none came (yet), of the
+        latest scan before it; none at all before the first."""
+        earlier = [stamp for stamp in self.tracks_xy_m if stamp <= self.step_ns]
+        return self.tracks_xy_m[max(earlier)] if earlier else np.empty((0, 2))
 
     def on_readers_matched(self, msg: String) -> None:
         report = json.loads(msg.data)
@@ -270,7 +294,9 @@ class SimNode(GraphNode):
 
     def advance(self, cmd: VelocityCommand) -> None:
         self.yaw_rate_radps = cmd.angular_z_radps
+        tracks_xy_m = self.tracks_of_step()
         outcome = self.world.step(cmd)
+        self.failures.add_world(self.world, tracks_xy_m)
         self.robot_xy_m.append(self.world.robot.position.tolist())
         if outcome == "running":
             self.publish_step()
@@ -343,6 +369,9 @@ class SimNode(GraphNode):
             "steps": world.step_index,
             "time_s": world.time_s,
             "min_clearance_m": world.min_clearance_m,
+            "failure_mode": self.failures.classify(world.outcome),
+            "hit_agent_id": self.failures.hit_agent_id(world.outcome),
+            "recording_start_s": world.recording_start_s,
             "wall_s": wall_s,
             "robot_xy_m": self.robot_xy_m,
             "latency_s": self.latency_s,

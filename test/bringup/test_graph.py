@@ -38,6 +38,7 @@ from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
+from hdagap_bringup.cli import main
 from hdagap_bringup.episode import run_episode
 from hdagap_bringup.node_runtime import qos_for
 from hdagap_bringup.orchestrator import (
@@ -261,6 +262,45 @@ def test_clean_shutdown_leaves_no_shared_memory(lockstep_run: dict[str, Any]) ->
     # Only this run's domain: other users of the machine come and go meanwhile.
     new_ports = domain_ports(lockstep_run["shm_new"], lockstep_run["domain_id"])
     assert stale_fastdds_shm(new_ports, []) == []
+
+
+# --- the graph benchmark ------------------------------------------------------------------------
+
+# eth without the SSA, seed 16: episode 0 collides (a converging trap, with the person hit in
+# range and tracked all along), episode 1 succeeds; about 100 steps each.
+GRAPH_BENCH_ARGS = [
+    "bench",
+    *("--scenario", "eth", "--mode", "dagap_cfs", "--episodes", "2", "--seed", "16"),
+    "--no-progress",
+]
+
+
+def test_graph_benchmark_reports_the_in_process_episodes_and_their_failures(
+    tmp_path: Path, domain_id: int
+) -> None:
+    graph_json, in_process_json = tmp_path / "graph.json", tmp_path / "in_process.json"
+    process = bringup([*GRAPH_BENCH_ARGS, "--graph", "--json", str(graph_json)], domain_id)
+    code, out, err = finish(process, 2 * EPISODE_TIMEOUT_S)
+    assert code == 0, out + err
+    assert main([*GRAPH_BENCH_ARGS, "--json", str(in_process_json)]) == 0
+    graph, in_process = json.loads(graph_json.read_text()), json.loads(in_process_json.read_text())
+
+    assert [e["outcome"] for e in graph["per_episode"]] == ["collision", "success"]
+    for through_dds, direct in zip(graph["per_episode"], in_process["per_episode"], strict=True):
+        assert through_dds.pop("min_clearance_m") == pytest.approx(
+            direct.pop("min_clearance_m"), abs=1e-9
+        )
+        assert through_dds == direct
+    # The simulator classified the collision from the tracks it read: without them the person
+    # hit, within range, would have counted as a tracking miss.
+    assert graph["per_episode"][0]["failure_mode"] == "converging_trap"
+    assert graph["failure_modes"] == in_process["failure_modes"]
+    assert (
+        graph["people_hit"]
+        == in_process["people_hit"]
+        == {str(graph["per_episode"][0]["hit_agent_id"]): 1}
+    )
+    assert "collision converging_trap 1" in out
 
 
 # --- (c) robot mode ------------------------------------------------------------------------------
