@@ -257,10 +257,10 @@ class SimNode(GraphNode):
         # Visible in the graph is not yet matched: what the simulator publishes before its
         # subscribers' readers have matched its writers is lost to them (and to the recording).
         for topic, publisher in self.contract_publishers():
-            wanted = sum(topic in SUBSCRIPTIONS.get(name, ()) for name in self.expected_nodes)
+            readers = sum(topic in SUBSCRIPTIONS.get(name, ()) for name in self.expected_nodes)
             matched = publisher.get_subscription_count()
-            if matched < wanted:
-                missing.append(f"{wanted - matched} reader(s) of {topic}")
+            if matched < readers:
+                missing.append(f"{readers - matched} reader(s) of {topic}")
         missing.extend(
             unmatched_readers(self.readers_matched, self.expected_nodes, self.own_topics())
         )
