@@ -41,8 +41,8 @@ def test_anchor_of_follows_github() -> None:
     )
 
 
-@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
-def test_every_relative_link_resolves(page: Path) -> None:
+def broken_links(page: Path) -> list[str]:
+    """The links of ``page`` that lead nowhere, each with why."""
     broken = []
     for target in LINK.findall(FENCE.sub("", page.read_text())):
         if re.match(r"[a-z]+:", target):  # https:, mailto:
@@ -53,4 +53,25 @@ def test_every_relative_link_resolves(page: Path) -> None:
             broken.append(f"{target}: no file {into}")
         elif anchor and (into.suffix != ".md" or anchor not in anchors(into)):
             broken.append(f"{target}: no heading #{anchor} in {into.name}")
+    return broken
+
+
+def test_broken_links_are_found(tmp_path: Path) -> None:
+    (tmp_path / "other.md").write_text("# Other page\n\n## A section\n")
+    page = tmp_path / "page.md"
+    page.write_text(
+        "# Title\n\n## Set up (quickly)\n\n```sh\n# not a heading\n```\n"
+        "[ok](#set-up-quickly) [ok](other.md#a-section) [ok](https://example.org/#x)\n"
+        "[bad](#not-a-heading) [bad](other.md#title) [bad](missing.md)\n"
+    )
+    assert [b.split(":")[0] for b in broken_links(page)] == [
+        "#not-a-heading",
+        "other.md#title",
+        "missing.md",
+    ]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_relative_link_resolves(page: Path) -> None:
+    broken = broken_links(page)
     assert not broken, "\n".join(broken)
