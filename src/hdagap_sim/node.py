@@ -140,7 +140,7 @@ class SimNode(GraphNode):
         self.yaw_rate_radps = 0.0
         self.started_wall = 0.0
         self.failures = FailureWindow.for_scenario(self.scenario)
-        self.tracks_xy_m: dict[int, FloatArray] = {}
+        self.track_msgs: dict[int, PointCloud2] = {}
         self.goal_pub.publish(codecs.encode_goal(self.world.goal_xy_m, 0))
 
     # --- callbacks ---
@@ -165,18 +165,20 @@ class SimNode(GraphNode):
             self.answer = cmd
 
     def on_tracks(self, msg: PointCloud2) -> None:
-        tracks = codecs.decode_tracks(msg)
-        self.tracks_xy_m[codecs.ns_of(msg.header.stamp)] = np.column_stack(
-            [tracks["x"], tracks["y"]]
-        )
-        while len(self.tracks_xy_m) > LATENCY_BACKLOG:
-            del self.tracks_xy_m[min(self.tracks_xy_m)]
+        # Kept as it came: decoded when the step ends, off the scan -> /cmd_vel path, which
+        # shares this process's core.
+        self.track_msgs[codecs.ns_of(msg.header.stamp)] = msg
+        while len(self.track_msgs) > LATENCY_BACKLOG:
+            del self.track_msgs[min(self.track_msgs)]
 
     def tracks_of_step(self) -> FloatArray:
         """Centres of the tracks computed from this step's scan; if none came (yet), of the
         latest scan before it; none at all before the first."""
-        earlier = [stamp for stamp in self.tracks_xy_m if stamp <= self.step_ns]
-        return self.tracks_xy_m[max(earlier)] if earlier else np.empty((0, 2))
+        earlier = [stamp for stamp in self.track_msgs if stamp <= self.step_ns]
+        if not earlier:
+            return np.empty((0, 2))
+        tracks = codecs.decode_tracks(self.track_msgs[max(earlier)])
+        return np.column_stack([tracks["x"], tracks["y"]])
 
     def on_readers_matched(self, msg: String) -> None:
         report = json.loads(msg.data)
