@@ -363,12 +363,14 @@ SIM_RUNTIME: FlatParams = {
     "lockstep_retry_s": 1.0,
     "lockstep_timeout_s": 30.0,
     "cmd_timeout_s": 0.5,
+    "classify_timeout_s": 3.0,
     "publish_ground_truth": True,
     "scheduling": "normal",
     "cpu_affinity": "control",
 }
 """Simulator runtime: ``wait_for_nodes`` is a comma-separated list of node names that must be
-up before the first step; ``real_time_factor`` paces the steps unless ``lockstep``."""
+up before the first step; ``real_time_factor`` paces the steps unless ``lockstep``;
+``classify_timeout_s`` bounds the wait for the tracks' history after a failed episode."""
 
 GOAL_PARAMS: FlatParams = {"goal_source": "topic", "goal_x_m": 0.0, "goal_y_m": 0.0}
 """``goal_source``: ``topic`` (``/goal_pose``, latched) or ``parameter`` (``goal_x_m``,
@@ -545,7 +547,7 @@ def check_node(node: str, flat: Mapping[str, Value]) -> None:
         for name in ("real_time_factor", "startup_timeout_s", "lockstep_retry_s"):
             if number(flat, name, node) <= 0:
                 raise ParameterError(node, name, f"must be > 0, got {flat[name]}")
-        for name in ("settle_s", "lockstep_timeout_s", "cmd_timeout_s"):
+        for name in ("settle_s", "lockstep_timeout_s", "cmd_timeout_s", "classify_timeout_s"):
             if number(flat, name, node) < 0:
                 raise ParameterError(node, name, f"must be >= 0, got {flat[name]}")
         if integer(flat, "seed", node) < 0:

@@ -21,9 +21,11 @@ writer of their topics, as the node reports on
 writer of theirs matched by the recorder), then ``settle_s`` for discovery among them. At
 the end of the episode it writes ``result_file`` (outcome, trajectory, latencies and, for a
 failure, its mode and the agent a collision hit) and exits 0; a node that does not answer within
-``lockstep_timeout_s`` ends the run with exit code 3. To classify failures as the in-process
-benchmark does (:mod:`hdagap_bringup.failures`) it reads ``/hdagap/tracks`` too, after the fact
-and for evaluation only: what the stack tracked at each step next to the ground truth. The
+``lockstep_timeout_s`` ends the run with exit code 3. To classify a failure as the in-process
+benchmark does (:mod:`hdagap_bringup.failures`) it needs what the stack tracked in the last
+seconds: only once the episode has failed, and for evaluation only, it reads the tracking node's
+kept history of ``/hdagap/tracks`` (the writer keeps 100 tables for a late reader), waiting at
+most ``classify_timeout_s``; no reader of its own slows the stack during the episode. The
 latency of a step is the wall time from its scan's publication to the arrival on ``/cmd_vel`` of
 the command computed from it (the stamped copy, which follows it, names the step; a repeated
 step is not timed).
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -68,6 +71,7 @@ from hdagap_msgs_py.topics import (
     READERS_MATCHED_TOPIC,
     RELIABLE_QOS,
     SCAN,
+    TOPICS_BY_NAME,
     TRACKS,
 )
 from hdagap_msgs_py.types import STOP, FloatArray, VelocityCommand
@@ -104,8 +108,6 @@ class SimNode(GraphNode):
         self.stamped_cmd_sub = self.subscribe(
             TwistStamped, STAMPED_CMD_TOPIC, self.on_stamped_cmd, RELIABLE_QOS
         )
-        # Evaluation only (the failure classifier): nothing read here goes back to the stack.
-        self.subscribe(PointCloud2, TRACKS, self.on_tracks)
         self.done_sub = (
             self.subscribe(Clock, PLANNER_DONE_TOPIC, self.on_planner_done, RELIABLE_QOS)
             if self.wait_for_planner
@@ -139,8 +141,13 @@ class SimNode(GraphNode):
         self.robot_xy_m: list[list[float]] = [self.world.robot.position.tolist()]
         self.yaw_rate_radps = 0.0
         self.started_wall = 0.0
+        # The failure classifier's last seconds (ground truth), each with its scan's stamp; the
+        # tracks come from the tracking node's history once the episode has failed.
         self.failures = FailureWindow.for_scenario(self.scenario)
+        self.failure_stamps_ns: deque[int] = deque(maxlen=self.failures.params.window_steps)
         self.track_msgs: dict[int, PointCloud2] = {}
+        self.classify_deadline = 0.0
+        self.wall_s = 0.0
         self.goal_pub.publish(codecs.encode_goal(self.world.goal_xy_m, 0))
 
     # --- callbacks ---
@@ -165,20 +172,7 @@ class SimNode(GraphNode):
             self.answer = cmd
 
     def on_tracks(self, msg: PointCloud2) -> None:
-        # Kept as it came: decoded when the step ends, off the scan -> /cmd_vel path, which
-        # shares this process's core.
         self.track_msgs[codecs.ns_of(msg.header.stamp)] = msg
-        while len(self.track_msgs) > LATENCY_BACKLOG:
-            del self.track_msgs[min(self.track_msgs)]
-
-    def tracks_of_step(self) -> FloatArray:
-        """Centres of the tracks computed from this step's scan; if none came (yet), of the
-        latest scan before it; none at all before the first."""
-        earlier = [stamp for stamp in self.track_msgs if stamp <= self.step_ns]
-        if not earlier:
-            return np.empty((0, 2))
-        tracks = codecs.decode_tracks(self.track_msgs[max(earlier)])
-        return np.column_stack([tracks["x"], tracks["y"]])
 
     def on_readers_matched(self, msg: String) -> None:
         report = json.loads(msg.data)
@@ -205,6 +199,10 @@ class SimNode(GraphNode):
                 self.started_wall = now
                 self.next_step_wall = now + self.step_period_s
                 self.publish_step()
+        elif self.phase == "classifying":
+            last = self.failure_stamps_ns[-1] if self.failure_stamps_ns else 0
+            if max(self.track_msgs, default=-1) >= last or now >= self.classify_deadline:
+                self.write_result()
         elif self.phase == "running":
             if self.lockstep:
                 self.poll_lockstep(now)
@@ -296,9 +294,9 @@ class SimNode(GraphNode):
 
     def advance(self, cmd: VelocityCommand) -> None:
         self.yaw_rate_radps = cmd.angular_z_radps
-        tracks_xy_m = self.tracks_of_step()
         outcome = self.world.step(cmd)
-        self.failures.add_world(self.world, tracks_xy_m)
+        self.failures.add_world(self.world, np.empty((0, 2)))
+        self.failure_stamps_ns.append(self.step_ns)
         self.robot_xy_m.append(self.world.robot.position.tolist())
         if outcome == "running":
             self.publish_step()
@@ -350,19 +348,61 @@ class SimNode(GraphNode):
 
     def finish(self) -> None:
         world = self.world
-        wall_s = time.monotonic() - self.started_wall
+        self.wall_s = time.monotonic() - self.started_wall
         self.get_logger().info(
             f"{world.outcome} after {world.step_index} steps ({world.time_s:.1f} s sim, "
-            f"{wall_s:.1f} s wall, {world.step_index / max(wall_s, 1e-9):.0f} steps/s)"
+            f"{self.wall_s:.1f} s wall, {world.step_index / max(self.wall_s, 1e-9):.0f} steps/s)"
         )
+        if world.outcome == "success":
+            self.write_result()
+            return
+        # Evaluation only: the tracks the stack had, read after the fact from the writer's
+        # history (transient local, as the recorder reads it); nothing goes back to the stack.
+        self.subscribe(
+            PointCloud2,
+            TRACKS,
+            self.on_tracks,
+            replace(TOPICS_BY_NAME[TRACKS].qos, transient_local=True, recorder_history=0),
+        )
+        self.phase = "classifying"
+        self.classify_deadline = time.monotonic() + self.number("classify_timeout_s")
+
+    def tracks_at(self, stamp_ns: int) -> FloatArray | None:
+        """Centres of the tracks computed from the scan stamped ``stamp_ns`` (or, if that table
+        is not in the history, the latest before it); ``None`` if the history has none."""
+        earlier = [stamp for stamp in self.track_msgs if stamp <= stamp_ns]
+        if not earlier:
+            return None
+        tracks = codecs.decode_tracks(self.track_msgs[max(earlier)])
+        return np.column_stack([tracks["x"], tracks["y"]])
+
+    def classified_failure(self) -> tuple[str | None, int | None]:
+        """The failure mode and the agent a collision hit; no mode if no tracks came."""
+        outcome = self.world.outcome
+        window = FailureWindow(self.failures.params)
+        for stamp_ns, step in zip(self.failure_stamps_ns, self.failures.steps, strict=True):
+            tracks = self.tracks_at(stamp_ns)
+            if tracks is not None:
+                window.add(replace(step, tracks_xy_m=tracks))
+        if not window.steps:
+            self.get_logger().warning(
+                f"no {TRACKS} history within classify_timeout_s: the {outcome} is not classified"
+            )
+            return None, self.failures.hit_agent_id(outcome)
+        return window.classify(outcome), window.hit_agent_id(outcome)
+
+    def write_result(self) -> None:
         path = str(self.params["result_file"])
         if path:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(json.dumps(self.result(wall_s)))
+            Path(path).write_text(json.dumps(self.result(self.wall_s)))
         self.exit_code = EXIT_OK
 
     def result(self, wall_s: float) -> dict[str, Any]:
         world = self.world
+        failure_mode, hit_agent_id = (
+            (None, None) if world.outcome == "success" else self.classified_failure()
+        )
         return {
             "scenario": self.scenario.name,
             "seed": self.seed,
@@ -371,8 +411,8 @@ class SimNode(GraphNode):
             "steps": world.step_index,
             "time_s": world.time_s,
             "min_clearance_m": world.min_clearance_m,
-            "failure_mode": self.failures.classify(world.outcome),
-            "hit_agent_id": self.failures.hit_agent_id(world.outcome),
+            "failure_mode": failure_mode,
+            "hit_agent_id": hit_agent_id,
             "recording_start_s": world.recording_start_s,
             "wall_s": wall_s,
             "robot_xy_m": self.robot_xy_m,

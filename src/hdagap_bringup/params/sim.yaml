@@ -49,6 +49,7 @@ sim:
     lockstep_retry_s: 1.0
     lockstep_timeout_s: 30.0
     cmd_timeout_s: 0.5
+    classify_timeout_s: 3.0
     publish_ground_truth: true
     scheduling: normal
     cpu_affinity: control
