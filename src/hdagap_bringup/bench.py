@@ -320,5 +320,21 @@ def build_report(
 
 
 def write_json(path: Path, document: dict[str, Any]) -> None:
+    """Write a report as strict JSON: a value that is not finite (a clearance of an episode in
+    which no agent ever came near: infinite) is ``null``, which every JSON reader takes, where
+    Python's default ``Infinity`` is not JSON."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(document, indent=2, default=float) + "\n")
+    path.write_text(json.dumps(_finite_or_null(document), indent=2, allow_nan=False) + "\n")
+
+
+def _finite_or_null(value: Any) -> Any:
+    """``value`` with numpy scalars as Python numbers and non-finite floats as ``None``."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(v) for v in value]
+    return value

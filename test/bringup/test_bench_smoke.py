@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from hdagap_bringup.bench import aggregate, markdown_table
+from hdagap_bringup.bench import aggregate, markdown_table, write_json
 from hdagap_bringup.cli import main
 from hdagap_sim.scenarios import get_scenario
 
@@ -175,6 +175,29 @@ def test_recorded_crowd_reports_count_people_and_resample_blocks():
     report = aggregate(random_crowd, {})
     assert "people_hit" not in report and "collision_block_ci95" not in report
     assert "People hit" not in markdown_table(get_scenario("paper-20"), {"full": report})
+
+
+def test_json_report_is_strict_json_with_null_for_what_is_not_finite(tmp_path):
+    # An eth episode in which nobody comes near the robot has an infinite closest clearance.
+    report = {
+        "min_separation": float("inf"),
+        "per_episode": [{"min_clearance_m": np.float64(np.inf)}, {"min_clearance_m": 0.25}],
+        "timing_ms": {"ssa": {"median": np.float32(0.5), "p99": float("nan")}},
+        "steps": np.int64(7),
+    }
+    path = tmp_path / "report.json"
+    write_json(path, report)
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    loaded = json.loads(path.read_text(), parse_constant=refuse)
+    assert loaded == {
+        "min_separation": None,
+        "per_episode": [{"min_clearance_m": None}, {"min_clearance_m": 0.25}],
+        "timing_ms": {"ssa": {"median": 0.5, "p99": None}},
+        "steps": 7,
+    }
 
 
 def test_episode_index_replays_that_bench_episode(reports, capsys):
