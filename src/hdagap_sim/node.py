@@ -59,6 +59,7 @@ from hdagap_bringup.graph import (
     unmatched_writers,
 )
 from hdagap_bringup.node_runtime import EXIT_FAILURE, EXIT_OK, GraphNode, run_node
+from hdagap_bringup.ros_types import qos_profile
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.topics import (
     CLEARANCE,
@@ -357,12 +358,14 @@ class SimNode(GraphNode):
             self.write_result()
             return
         # Evaluation only: the tracks the stack had, read after the fact from the writer's
-        # history (transient local, as the recorder reads it); nothing goes back to the stack.
-        self.subscribe(
+        # history, the way the recorder reads it (transient local, deep enough for all of it);
+        # nothing goes back to the stack.
+        spec = TOPICS_BY_NAME[TRACKS].qos
+        self.create_subscription(
             PointCloud2,
             TRACKS,
             self.on_tracks,
-            replace(TOPICS_BY_NAME[TRACKS].qos, transient_local=True, recorder_history=0),
+            qos_profile(spec, min_depth=spec.recorder_history, role="recorder"),
         )
         self.phase = "classifying"
         self.classify_deadline = time.monotonic() + self.number("classify_timeout_s")
