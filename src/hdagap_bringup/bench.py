@@ -13,7 +13,6 @@ planner — ``dagap``, ``dagap_cfs``, ``full``) and the peers (:data:`~hdagap_br
 
 from __future__ import annotations
 
-import json
 import math
 import multiprocessing
 import os
@@ -36,6 +35,7 @@ from hdagap_bringup.compare import (
 )
 from hdagap_bringup.episode import episode_seed, run_episode
 from hdagap_bringup.failures import FAILURE_MODES, format_people_hit, people_hit
+from hdagap_bringup.jsonio import strict_json
 from hdagap_bringup.peers import PEERS, PeerParams
 from hdagap_bringup.stack import TIMED_MODULES, StackParams
 from hdagap_planner.planner import MODES
@@ -324,17 +324,4 @@ def write_json(path: Path, document: dict[str, Any]) -> None:
     which no agent ever came near: infinite) is ``null``, which every JSON reader takes, where
     Python's default ``Infinity`` is not JSON."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_finite_or_null(document), indent=2, allow_nan=False) + "\n")
-
-
-def _finite_or_null(value: Any) -> Any:
-    """``value`` with numpy scalars as Python numbers and non-finite floats as ``None``."""
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {k: _finite_or_null(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_null(v) for v in value]
-    return value
+    path.write_text(strict_json(document, indent=2) + "\n")

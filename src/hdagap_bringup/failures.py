@@ -65,6 +65,18 @@ class StepRecord:
     agent_ids: np.ndarray
     tracks_xy_m: FloatArray
 
+    @classmethod
+    def of_world(cls, world: CrowdWorld, tracks_xy_m: FloatArray) -> StepRecord:
+        """``world`` as a step left it, with the centres of the tracks the stack used for that
+        step ((m, 2))."""
+        return cls(
+            robot=world.robot,
+            agents_xy_m=world.agent_xy_m.copy(),
+            agents_vel_mps=world.agent_vel_mps.copy(),
+            agent_ids=world.agent_ids.copy(),
+            tracks_xy_m=np.asarray(tracks_xy_m, dtype=float).reshape(-1, 2),
+        )
+
     def index_of(self, agent_id: int) -> int | None:
         """Row of the agent with ``agent_id`` at this step, or ``None`` if it did not exist."""
         rows = np.flatnonzero(self.agent_ids == agent_id)
@@ -127,17 +139,8 @@ class FailureWindow:
         self.steps.append(record)
 
     def add_world(self, world: CrowdWorld, tracks_xy_m: FloatArray) -> None:
-        """Record ``world`` as a step left it, with the centres of the tracks the stack used
-        for that step ((m, 2))."""
-        self.add(
-            StepRecord(
-                robot=world.robot,
-                agents_xy_m=world.agent_xy_m.copy(),
-                agents_vel_mps=world.agent_vel_mps.copy(),
-                agent_ids=world.agent_ids.copy(),
-                tracks_xy_m=np.asarray(tracks_xy_m, dtype=float).reshape(-1, 2),
-            )
-        )
+        """Record ``world`` as a step left it, with the tracks the stack used for that step."""
+        self.add(StepRecord.of_world(world, tracks_xy_m))
 
     def hit_agent_id(self, outcome: str) -> int | None:
         """The agent a collision hit (:func:`hit_agent_id`); ``None`` for any other outcome."""

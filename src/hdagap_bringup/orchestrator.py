@@ -53,6 +53,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64, String
 
 from hdagap_bringup.graph import NODES, STATS_TOPIC, SUBSCRIPTIONS, FlatParams, dump_parameters
+from hdagap_bringup.jsonio import read_run_result
 from hdagap_bringup.node_runtime import StopFlag, qos_for
 from hdagap_msgs_py import codecs
 from hdagap_msgs_py.topics import (
@@ -827,7 +828,7 @@ def _run_in_domain(
         outcome.exit_code = EXIT_OK if open_ended else EXIT_INTERRUPTED
     elif plan.mode == "sim":
         try:
-            outcome.result = json.loads(plan.result_file.read_text())
+            outcome.result = read_run_result(plan.result_file)
         except (OSError, ValueError):
             outcome.exit_code = EXIT_NODE_FAILED
             outcome.failure = f"the simulator wrote no result to {plan.result_file}"

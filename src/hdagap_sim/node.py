@@ -47,7 +47,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan, PointCloud2
 from std_msgs.msg import Float64, String
 
-from hdagap_bringup.failures import FailureWindow
+from hdagap_bringup.failures import FailureWindow, StepRecord
 from hdagap_bringup.graph import (
     NODES,
     PLANNER_DONE_TOPIC,
@@ -58,6 +58,7 @@ from hdagap_bringup.graph import (
     unmatched_readers,
     unmatched_writers,
 )
+from hdagap_bringup.jsonio import strict_json
 from hdagap_bringup.node_runtime import EXIT_FAILURE, EXIT_OK, GraphNode, run_node
 from hdagap_bringup.ros_types import qos_profile
 from hdagap_msgs_py import codecs
@@ -144,8 +145,10 @@ class SimNode(GraphNode):
         self.started_wall = 0.0
         # The failure classifier's last seconds (ground truth), each with its scan's stamp; the
         # tracks come from the tracking node's history once the episode has failed.
-        self.failures = FailureWindow.for_scenario(self.scenario)
-        self.failure_stamps_ns: deque[int] = deque(maxlen=self.failures.params.window_steps)
+        self.failure_params = FailureWindow.for_scenario(self.scenario).params
+        self.failure_steps: deque[tuple[int, StepRecord]] = deque(
+            maxlen=self.failure_params.window_steps
+        )
         self.track_msgs: dict[int, PointCloud2] = {}
         self.classify_deadline = 0.0
         self.wall_s = 0.0
@@ -201,7 +204,7 @@ class SimNode(GraphNode):
                 self.next_step_wall = now + self.step_period_s
                 self.publish_step()
         elif self.phase == "classifying":
-            last = self.failure_stamps_ns[-1] if self.failure_stamps_ns else 0
+            last = self.failure_steps[-1][0] if self.failure_steps else 0
             if max(self.track_msgs, default=-1) >= last or now >= self.classify_deadline:
                 self.write_result()
         elif self.phase == "running":
@@ -296,8 +299,7 @@ class SimNode(GraphNode):
     def advance(self, cmd: VelocityCommand) -> None:
         self.yaw_rate_radps = cmd.angular_z_radps
         outcome = self.world.step(cmd)
-        self.failures.add_world(self.world, np.empty((0, 2)))
-        self.failure_stamps_ns.append(self.step_ns)
+        self.failure_steps.append((self.step_ns, StepRecord.of_world(self.world, np.empty((0, 2)))))
         self.robot_xy_m.append(self.world.robot.position.tolist())
         if outcome == "running":
             self.publish_step()
@@ -382,8 +384,8 @@ class SimNode(GraphNode):
     def classified_failure(self) -> tuple[str | None, int | None]:
         """The failure mode and the agent a collision hit; no mode if no tracks came."""
         outcome = self.world.outcome
-        window = FailureWindow(self.failures.params)
-        for stamp_ns, step in zip(self.failure_stamps_ns, self.failures.steps, strict=True):
+        window = FailureWindow(self.failure_params)
+        for stamp_ns, step in self.failure_steps:
             tracks = self.tracks_at(stamp_ns)
             if tracks is not None:
                 window.add(replace(step, tracks_xy_m=tracks))
@@ -391,14 +393,16 @@ class SimNode(GraphNode):
             self.get_logger().warning(
                 f"no {TRACKS} history within classify_timeout_s: the {outcome} is not classified"
             )
-            return None, self.failures.hit_agent_id(outcome)
+            for _, step in self.failure_steps:
+                window.add(step)
+            return None, window.hit_agent_id(outcome)
         return window.classify(outcome), window.hit_agent_id(outcome)
 
     def write_result(self) -> None:
         path = str(self.params["result_file"])
         if path:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(json.dumps(self.result(self.wall_s)))
+            Path(path).write_text(strict_json(self.result(self.wall_s)))
         self.exit_code = EXIT_OK
 
     def result(self, wall_s: float) -> dict[str, Any]:
