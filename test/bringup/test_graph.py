@@ -268,6 +268,9 @@ def test_clean_shutdown_leaves_no_shared_memory(lockstep_run: dict[str, Any]) ->
 
 # eth without the SSA, seed 16: episode 0 collides (a converging trap, with the person hit in
 # range and tracked all along), episode 1 succeeds; about 100 steps each.
+EMPTY_ETH_EPISODE_SEED = 148300281
+"""Episode 0 of ``bench --scenario eth --seed 39``: 110 steps with nobody in the scene."""
+
 GRAPH_BENCH_ARGS = [
     "bench",
     *("--scenario", "eth", "--mode", "dagap_cfs", "--episodes", "2", "--seed", "16"),
@@ -301,6 +304,28 @@ def test_graph_benchmark_reports_the_in_process_episodes_and_their_failures(
         == {str(graph["per_episode"][0]["hit_agent_id"]): 1}
     )
     assert "collision converging_trap 1" in out
+
+
+def test_a_run_nobody_came_near_leaves_a_strict_result_json(tmp_path: Path, domain_id: int) -> None:
+    # This eth episode's stretch of the recording has nobody in the scene: its closest
+    # clearance is infinite, which Python's json would write as the non-JSON `Infinity`.
+    record = tmp_path / "run" / "run.mcap"
+    process = bringup(
+        [
+            *("--scenario", "eth", "--seed", str(EMPTY_ETH_EPISODE_SEED), "--lockstep"),
+            *("--no-status", "--record", str(record)),
+        ],
+        domain_id,
+    )
+    code, out, err = finish(process, EPISODE_TIMEOUT_S)
+    assert code == 0, out + err
+
+    def refuse(constant: str) -> None:
+        raise ValueError(f"not JSON: {constant}")
+
+    result = json.loads((record.parent / "result.json").read_text(), parse_constant=refuse)
+    assert result["outcome"] == "success" and result["min_clearance_m"] is None
+    assert "min clearance inf m" in out
 
 
 # --- (c) robot mode ------------------------------------------------------------------------------
