@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,3 +24,14 @@ def ros_env(tmp_path: Path) -> Iterator[dict[str, str]]:
             "ROS_LOG_DIR": str(tmp_path / "ros_log"),
             "PYTHONUNBUFFERED": "1",
         }
+
+
+def _refuse(constant: str) -> None:
+    raise ValueError(f"not JSON: {constant}")
+
+
+@pytest.fixture
+def strict_json_loads() -> Callable[[str], Any]:
+    """``json.loads`` that refuses ``Infinity``, ``-Infinity`` and ``NaN``, as jq and
+    ``JSON.parse`` do (Python's own parser takes them)."""
+    return lambda text: json.loads(text, parse_constant=_refuse)

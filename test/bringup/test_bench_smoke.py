@@ -177,7 +177,7 @@ def test_recorded_crowd_reports_count_people_and_resample_blocks():
     assert "People hit" not in markdown_table(get_scenario("paper-20"), {"full": report})
 
 
-def test_json_report_is_strict_json_with_null_for_what_is_not_finite(tmp_path):
+def test_json_report_is_strict_json_with_null_for_what_is_not_finite(tmp_path, strict_json_loads):
     # An eth episode in which nobody comes near the robot has an infinite closest clearance.
     report = {
         "min_separation": float("inf"),
@@ -188,10 +188,7 @@ def test_json_report_is_strict_json_with_null_for_what_is_not_finite(tmp_path):
     path = tmp_path / "report.json"
     write_json(path, report)
 
-    def refuse(constant):
-        raise ValueError(f"not JSON: {constant}")
-
-    loaded = json.loads(path.read_text(), parse_constant=refuse)
+    loaded = strict_json_loads(path.read_text())
     assert loaded == {
         "min_separation": None,
         "per_episode": [{"min_clearance_m": None}, {"min_clearance_m": 0.25}],

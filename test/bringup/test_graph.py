@@ -268,9 +268,6 @@ def test_clean_shutdown_leaves_no_shared_memory(lockstep_run: dict[str, Any]) ->
 
 # eth without the SSA, seed 16: episode 0 collides (a converging trap, with the person hit in
 # range and tracked all along), episode 1 succeeds; about 100 steps each.
-EMPTY_ETH_EPISODE_SEED = 148300281
-"""Episode 0 of ``bench --scenario eth --seed 39``: 110 steps with nobody in the scene."""
-
 GRAPH_BENCH_ARGS = [
     "bench",
     *("--scenario", "eth", "--mode", "dagap_cfs", "--episodes", "2", "--seed", "16"),
@@ -306,7 +303,13 @@ def test_graph_benchmark_reports_the_in_process_episodes_and_their_failures(
     assert "collision converging_trap 1" in out
 
 
-def test_a_run_nobody_came_near_leaves_a_strict_result_json(tmp_path: Path, domain_id: int) -> None:
+EMPTY_ETH_EPISODE_SEED = 148300281
+"""Episode 0 of ``bench --scenario eth --seed 39``: 110 steps with nobody in the scene."""
+
+
+def test_a_run_nobody_came_near_leaves_a_strict_result_json(
+    tmp_path: Path, domain_id: int, strict_json_loads: Callable[[str], Any]
+) -> None:
     # This eth episode's stretch of the recording has nobody in the scene: its closest
     # clearance is infinite, which Python's json would write as the non-JSON `Infinity`.
     record = tmp_path / "run" / "run.mcap"
@@ -319,11 +322,7 @@ def test_a_run_nobody_came_near_leaves_a_strict_result_json(tmp_path: Path, doma
     )
     code, out, err = finish(process, EPISODE_TIMEOUT_S)
     assert code == 0, out + err
-
-    def refuse(constant: str) -> None:
-        raise ValueError(f"not JSON: {constant}")
-
-    result = json.loads((record.parent / "result.json").read_text(), parse_constant=refuse)
+    result = strict_json_loads((record.parent / "result.json").read_text())
     assert result["outcome"] == "success" and result["min_clearance_m"] is None
     assert "min clearance inf m" in out
 

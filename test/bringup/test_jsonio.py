@@ -1,6 +1,5 @@
 """The simulator's run result round-trips through strict JSON with its infinite clearance."""
 
-import json
 import math
 
 import pytest
@@ -8,17 +7,15 @@ import pytest
 from hdagap_bringup.jsonio import read_run_result, strict_json
 
 
-def _refuse(constant):
-    raise ValueError(f"not JSON: {constant}")
-
-
-def test_a_result_nobody_came_near_is_strict_json_and_reads_back_infinite(tmp_path):
+def test_a_result_nobody_came_near_is_strict_json_and_reads_back_infinite(
+    tmp_path, strict_json_loads
+):
     # An eth episode in which no person comes near the robot: its closest clearance is infinite.
     result = {"outcome": "success", "steps": 96, "min_clearance_m": math.inf, "latency_s": []}
     path = tmp_path / "result.json"
     path.write_text(strict_json(result))
 
-    assert json.loads(path.read_text(), parse_constant=_refuse)["min_clearance_m"] is None
+    assert strict_json_loads(path.read_text())["min_clearance_m"] is None
     assert read_run_result(path) == result
 
 
