@@ -103,6 +103,16 @@ class ClassifierParams:
     window_s: float = 3.0
     miss_window_s: float = 2.0
 
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> ClassifierParams:
+        """The classifier's thresholds in ``scenario``'s units."""
+        return cls(
+            dt_s=scenario.dt_s,
+            sensor_range_m=scenario.sensor_range_m,
+            agent_radius_m=scenario.agent_radius_m,
+            v_max_mps=scenario.v_max_mps,
+        )
+
     @property
     def window_steps(self) -> int:
         return max(2, round(self.window_s / self.dt_s))
@@ -126,14 +136,7 @@ class FailureWindow:
     @classmethod
     def for_scenario(cls, scenario: Scenario) -> FailureWindow:
         """A window with the classifier's thresholds in ``scenario``'s units."""
-        return cls(
-            ClassifierParams(
-                dt_s=scenario.dt_s,
-                sensor_range_m=scenario.sensor_range_m,
-                agent_radius_m=scenario.agent_radius_m,
-                v_max_mps=scenario.v_max_mps,
-            )
-        )
+        return cls(ClassifierParams.for_scenario(scenario))
 
     def add(self, record: StepRecord) -> None:
         self.steps.append(record)

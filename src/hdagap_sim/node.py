@@ -47,7 +47,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan, PointCloud2
 from std_msgs.msg import Float64, String
 
-from hdagap_bringup.failures import FailureWindow, StepRecord
+from hdagap_bringup.failures import ClassifierParams, FailureWindow, StepRecord
 from hdagap_bringup.graph import (
     NODES,
     PLANNER_DONE_TOPIC,
@@ -145,7 +145,7 @@ class SimNode(GraphNode):
         self.started_wall = 0.0
         # The failure classifier's last seconds (ground truth), each with its scan's stamp; the
         # tracks come from the tracking node's history once the episode has failed.
-        self.failure_params = FailureWindow.for_scenario(self.scenario).params
+        self.failure_params = ClassifierParams.for_scenario(self.scenario)
         self.failure_steps: deque[tuple[int, StepRecord]] = deque(
             maxlen=self.failure_params.window_steps
         )
