@@ -250,11 +250,13 @@ def compare_reports(before: Side, after: Side) -> dict[str, Any]:
         (before.episodes[key]["outcome"], after.episodes[key]["outcome"], before.episodes[key])
         for key in keys
     ]
-    starts = [
+    recorded_starts = [
         before.episodes[k].get("recording_start_s", after.episodes[k].get("recording_start_s"))
         for k in keys
     ]
-    recorded = bool(starts) and all(t is not None for t in starts)
+    # Where each episode starts in the recording: only a recorded crowd's episodes have one.
+    known_starts = [float(t) for t in recorded_starts if t is not None]
+    starts = known_starts if known_starts and len(known_starts) == len(keys) else None
     n = len(pairs)
     transitions = {o: {p: 0 for p in OUTCOMES} for o in OUTCOMES}
     for b, a, _ in pairs:
@@ -278,7 +280,7 @@ def compare_reports(before: Side, after: Side) -> dict[str, Any]:
             "net": len(gained) - len(lost),
             "p_value": round(mcnemar_p(len(gained), len(lost)), 4),
         }
-        if recorded:
+        if starts is not None:
             change = [float(a == outcome) - float(b == outcome) for b, a, _ in pairs]
             result["tests"][outcome]["change_block_ci95"] = block_interval(starts, change)
             # Both sides' intervals from the same start times: a side from before the reports

@@ -199,8 +199,10 @@ def plot_run(
         at = np.searchsorted(trace.robot_t_s, np.array(snapshot_t) - 1e-9).clip(
             0, len(trace.robot_t_s) - 1
         )
+        x_m, y_m = trace.robot_xy_m[at].T
         ax.scatter(
-            *trace.robot_xy_m[at].T,
+            x_m,
+            y_m,
             s=18,
             c=[cmap(norm(t)) for t in snapshot_t],
             edgecolors=PATH_COLOR,
@@ -288,16 +290,20 @@ def plot_benchmark(documents: Sequence[dict[str, Any]], output: Path) -> Figure:
     collision = np.array([g[2] for g in groups]) * 100
     ax.bar(x - 0.2, success, 0.4, color=GOAL_COLOR, label="success")
     ax.bar(x + 0.2, collision, 0.4, color=PATH_COLOR, label="collision")
-    for offset, column in ((-0.2, 1), (0.2, 2)):
-        for xi, group, cis in zip(x, groups, intervals, strict=True):
-            if cis[column - 1] is not None:
-                low, high = cis[column - 1]
-                rate = 100 * group[column]
+    for xi, (_, success_rate, collision_rate), (success_ci, collision_ci) in zip(
+        x, groups, intervals, strict=True
+    ):
+        for offset, rate, ci in (
+            (-0.2, success_rate, success_ci),
+            (0.2, collision_rate, collision_ci),
+        ):
+            if ci is not None:
+                low, high = ci
                 ax.errorbar(
                     xi + offset,
-                    rate,
+                    100 * rate,
                     # A percentile bootstrap need not contain the rate itself.
-                    yerr=[[max(rate - 100 * low, 0.0)], [max(100 * high - rate, 0.0)]],
+                    yerr=[[max(100 * (rate - low), 0.0)], [max(100 * (high - rate), 0.0)]],
                     color="black",
                     capsize=3,
                     linewidth=0.8,

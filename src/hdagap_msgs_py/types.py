@@ -79,7 +79,8 @@ class LaserScanData:
     @property
     def angles_rad(self) -> FloatArray:
         """Beam angles in ``base_scan``."""
-        return self.angle_min_rad + self.angle_increment_rad * np.arange(len(self.ranges_m))
+        beams = np.arange(len(self.ranges_m), dtype=float)
+        return self.angle_min_rad + self.angle_increment_rad * beams
 
     @property
     def angle_max_rad(self) -> float:

@@ -51,7 +51,7 @@ class InflatedEgocircle:
 
 
 def inflated_egocircle(
-    origin_xy_m: FloatArray, centers_xy_m: FloatArray, radii_m: FloatArray
+    origin_xy_m: FloatArray, centers_xy_m: FloatArray, radii_m: FloatArray | float
 ) -> InflatedEgocircle:
     """Compute bearings, angular half widths and tangent lengths (vectorised over ``(..., m)``)."""
     rel = np.asarray(centers_xy_m, dtype=float) - np.asarray(origin_xy_m, dtype=float)

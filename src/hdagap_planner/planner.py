@@ -156,7 +156,7 @@ class HDAGapPlanner:
         xy, vel = track_columns(tracks)
         offset_s = start_time_s - tracks_stamp_s
         # A track whose state is not finite says nowhere in particular: it is left out.
-        finite = np.isfinite(xy).all(axis=1) & np.isfinite(vel).all(axis=1)
+        finite = np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(vel), axis=1)
         xy, vel = np.where(finite[:, None], xy, np.inf), np.where(finite[:, None], vel, 0.0)
         near = finite & (np.hypot(*(xy + vel * offset_s - origin_xy_m).T) < p.consider_range_m)
         xy, vel, ids = xy[near], vel[near], tracks["id"][near]

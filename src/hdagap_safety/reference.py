@@ -170,7 +170,7 @@ class ReferenceController:
         """
         if not isinstance(self.model, UnicycleModel) or plan is None or len(plan.positions_m) == 0:
             return self._rollout_generic(state, plan, t_s, dt_s, steps)
-        targets, velocities = _plan_samples(plan, t_s + dt_s * np.arange(1, steps + 1))
+        targets, velocities = _plan_samples(plan, t_s + dt_s * np.arange(1, steps + 1, dtype=float))
         samples = zip(targets.tolist(), velocities.tolist(), strict=True)
         lim = self.model.limits
         v_min, v_max, a_max = lim.v_min_mps, lim.v_max_mps, lim.accel_max_mps2

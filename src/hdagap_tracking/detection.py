@@ -255,7 +255,7 @@ def _segment(
     beam = np.flatnonzero(valid)
     if len(beam) < params.min_beams:
         return np.zeros(0, dtype=complex), np.zeros(0), np.zeros(0, dtype=np.intp)
-    angles = scan.angle_min_rad + scan.angle_increment_rad * beam
+    angles = scan.angles_rad[beam]
     points = ranges[beam] * np.exp(1j * angles)
     # A lone return far from both neighbours, which are close to each other, is an outlier
     # (3 sigma: one beam in 370); left in, it would cut its agent in two. A partial scan's end
@@ -600,7 +600,7 @@ def _arc_centres(
     return centroid + r * np.sinc(alpha / np.pi) * centroid / np.abs(centroid)
 
 
-def _normal_matrix(weight: FloatArray, n2: ComplexArray) -> FloatArray:
+def _normal_matrix(weight: FloatArray | IntArray, n2: ComplexArray) -> FloatArray:
     """``sum w n n^T`` as (s, 2, 2) from ``sum w`` and ``sum w n^2``."""
     out = np.empty((len(n2), 2, 2))
     out[:, 0, 0] = 0.5 * (weight + n2.real)

@@ -101,7 +101,7 @@ def robust_safe_distances(
     n_steps = params.horizon_steps
     if len(tracks) == 0:
         return SafeDistances.empty(stamp_s, params.dt_s, n_steps)
-    t = params.dt_s * np.arange(n_steps + 1)
+    t = params.dt_s * np.arange(n_steps + 1, dtype=float)
     f = kalman.transition_matrix(t)
     # (tracks, steps, 4, 4): Sigma_i = F(t_i) Sigma_0 F(t_i)^T + Q(t_i).
     with np.errstate(invalid="ignore"):
