@@ -1,0 +1,31 @@
+"""The source passes the project's static checks: mypy on the typed packages (``py.typed``
+promises their hints to users) and ruff's lint rules on packages and tests, both configured in
+``pyproject.toml``."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from mypy import api as mypy_api
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_mypy_finds_no_type_error_in_the_packages() -> None:
+    stdout, stderr, status = mypy_api.run(
+        ["--config-file", str(ROOT / "pyproject.toml"), str(ROOT / "src")]
+    )
+    assert status == 0, stdout + stderr
+
+
+def test_ruff_finds_no_lint_error() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "ruff", "check", "--no-cache", "src", "test"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
