@@ -150,6 +150,9 @@ def _human_profile() -> StackParams:
             paper.planner,
             r_ins_m=collision_m + 0.1,
             consider_range_m=8.0,
+            # Off, as in the paper's profile; if switched on, the escape's clearance and horizon.
+            escape_room_m=collision_m + 0.3,
+            escape_room_s=4.0,
             gap=replace(
                 paper.planner.gap,
                 min_width_m=0.2,

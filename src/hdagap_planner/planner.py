@@ -28,6 +28,14 @@ default ``n_optimised`` of two CFS optimises it and the gap trajectory that ends
 ``"closed"`` adds it only to plans in which no gap stays open (the closed-gap trajectories are
 then the other candidates); ``"always"`` to every plan; ``"never"`` is the paper's planner.
 
+Room to escape (``escape_room_weight > 0``; off by default). A candidate can be clear of every
+agent through the horizon and end where converging agents leave no way out, which the paper
+names as its remaining failure and proposes to detect. Each optimised candidate then also loses
+``escape_room_weight * max(0, escape_room_m - room)``, with ``room`` the
+:func:`~hdagap_planner.trap.escape_room` of its end point over ``escape_room_s`` (the agents at
+the velocities the plan predicts them with). Measured at ``paper-100`` it leans the right way
+without being shown to help (docs/experiments.md), so it stays off.
+
 The line's score leaves out the reference term ``||s - s_r||^2_Qr``. For a DAGap trajectory
 that term is what CFS had to change in a reference that already keeps clear of the agents, and it
 is nearly zero. The straight line is no such reference: it runs through whatever agents stand
@@ -51,6 +59,7 @@ from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, Bound, at_least, o
 from hdagap_planner.cfs import CFSOptimizer, CFSParams, max_violation
 from hdagap_planner.dagap import DAGapParams, GapTrajectory, synthesize_trajectories
 from hdagap_planner.gaps import Gap, GapParams
+from hdagap_planner.trap import escape_room
 
 MODES = ("sgap", "dagap", "dagap_cfs", "full")
 STRAIGHT_LINE_CANDIDATES = ("never", "closed", "always")
@@ -75,6 +84,12 @@ class PlannerParams:
         straight_line: when the straight line to the goal joins the candidates (modes with CFS
             only): ``"closed"``, in plans where no gap is open at the end of the horizon;
             ``"always"``; or ``"never"`` (see the module docstring).
+        escape_room_weight: score penalty per metre by which the room to escape after a
+            candidate's end falls short of ``escape_room_m``; 0 (the default) leaves it out
+            (see the module docstring).
+        escape_room_m: the closest approach that counts as room enough, m (a centre distance,
+            like the SSA's ``d_min``).
+        escape_room_s: how far after the plan's end the room is predicted, s.
     """
 
     mode: str = "full"
@@ -87,6 +102,9 @@ class PlannerParams:
     n_optimised: int = 2
     violation_weight: float = 10.0
     straight_line: str = "always"
+    escape_room_weight: float = 0.0
+    escape_room_m: float = 0.1
+    escape_room_s: float = 5.0
     gap: GapParams = field(default_factory=GapParams)
     dagap: DAGapParams = field(default_factory=DAGapParams)
     cfs: CFSParams = field(default_factory=CFSParams)
@@ -105,6 +123,9 @@ class PlannerParams:
             consider_range_m=POSITIVE,
             n_optimised=at_least(1),
             violation_weight=NON_NEGATIVE,
+            escape_room_weight=NON_NEGATIVE,
+            escape_room_m=NON_NEGATIVE,
+            escape_room_s=POSITIVE,
         )
 
     @property
@@ -184,6 +205,19 @@ class HDAGapPlanner:
         s = np.minimum(self.params.step_m * np.arange(self.params.horizon_steps + 1), dist)
         return origin_xy_m + s[:, None] * unit
 
+    def room_shortfall_cost(self, end_xy_m: FloatArray, centers: FloatArray) -> float:
+        """``escape_room_weight * max(0, escape_room_m - room)`` of a candidate ending at
+        ``end_xy_m``, with the agents predicted as ``centers`` ((N+1, m, 2), constant velocity;
+        see the module docstring); 0 when the weight is."""
+        p = self.params
+        if p.escape_room_weight == 0.0:
+            return 0.0
+        vel = (centers[-1] - centers[-2]) / p.dt_s if len(centers) > 1 else 0.0 * centers[-1]
+        room = escape_room(
+            end_xy_m, centers[-1], vel, v_max_mps=p.v_max_mps, horizon_s=p.escape_room_s
+        )
+        return p.escape_room_weight * max(0.0, p.escape_room_m - room)
+
     def plan(
         self,
         start_xy_m: FloatArray,
@@ -243,6 +277,7 @@ class HDAGapPlanner:
                 - ref_cost
                 - smooth_cost
                 - p.violation_weight * max_violation(traj, centers, radii)
+                - self.room_shortfall_cost(traj[-1], centers)
             )
             if score > best_score:
                 best_score, best, best_ref = score, traj, ref

@@ -1,4 +1,5 @@
-"""The planner's candidates: the straight line to the goal beside the gap trajectories."""
+"""The planner's candidates: the straight line to the goal beside the gap trajectories, and
+the room to escape they leave."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import pytest
 from hdagap_msgs_py.types import empty_tracks
 from hdagap_planner.cfs import max_violation
 from hdagap_planner.planner import HDAGapPlanner, PlannerParams, PlanResult
+from hdagap_planner.trap import escape_room
 
 ORIGIN = np.zeros(2)
 GOAL = np.array([0.0, 1.0])
@@ -103,3 +105,23 @@ def test_a_line_bent_around_an_agent_beats_a_retreating_gap() -> None:
     assert never.chosen[-1][1] < 0.0  # the best gap retreats
     gain_m = np.hypot(*(never.chosen[-1] - GOAL)) - np.hypot(*(always.chosen[-1] - GOAL))
     assert 0.0 < gain_m < bent.reference_cost
+
+
+def test_the_planner_charges_a_candidate_the_room_it_lacks() -> None:
+    # Three agents 0.2 m away closing at 0.025 m/s: the straight line to the goal wins on its
+    # end point's distance, and a gap trajectory ends with more room to escape. Charged for
+    # room, the planner takes the gap.
+    tracks = _ring(3, 0.2, 0.025)
+    planner, plain = _plan(tracks)
+    _, charged = _plan(tracks, escape_room_weight=100.0)
+    centers, _ = planner.predict_agents(ORIGIN, 0.0, tracks, 0.0, None)
+    velocities = (centers[-1] - centers[-2]) / planner.params.dt_s
+
+    def room(end_xy_m: np.ndarray) -> float:
+        return escape_room(end_xy_m, centers[-1], velocities, v_max_mps=0.02, horizon_s=5.0)
+
+    np.testing.assert_allclose(plain.reference, planner.straight_line(ORIGIN, GOAL))
+    assert not np.allclose(charged.reference, plain.reference)
+    assert room(charged.chosen[-1]) > room(plain.chosen[-1])
+    # Off, as by default, the term costs nothing.
+    assert planner.room_shortfall_cost(plain.chosen[-1], centers) == 0.0

@@ -15,6 +15,9 @@ planner:
       n_optimised: 2
       violation_weight: 10.0
       straight_line: always
+      escape_room_weight: 0.0
+      escape_room_m: 0.1
+      escape_room_s: 5.0
       gap:
         angle_threshold_rad: 0.5235987755982988
         min_width_m: 0.02
