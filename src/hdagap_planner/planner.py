@@ -212,7 +212,7 @@ class HDAGapPlanner:
         p = self.params
         if p.escape_room_weight == 0.0:
             return 0.0
-        vel = (centers[-1] - centers[-2]) / p.dt_s if len(centers) > 1 else 0.0 * centers[-1]
+        vel = (centers[-1] - centers[-2]) / p.dt_s  # horizon_steps >= 1: two rows at least
         room = escape_room(
             end_xy_m, centers[-1], vel, v_max_mps=p.v_max_mps, horizon_s=p.escape_room_s
         )
