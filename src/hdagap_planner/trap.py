@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray
+from hdagap_safety.escape import paths_clearance
 
 
 def escape_room(
@@ -44,14 +45,9 @@ def escape_room(
         centre distance; never more than the distance to the nearest agent now; ``inf`` with
         no agents.
     """
-    agents = np.asarray(agents_xy_m, dtype=float).reshape(-1, 2)
-    if len(agents) == 0:
-        return float("inf")
     headings = np.linspace(0.0, 2 * np.pi, n_headings, endpoint=False)
     moves = np.vstack([np.column_stack([np.cos(headings), np.sin(headings)]), np.zeros((1, 2))])
     t = np.linspace(0.0, horizon_s, n_samples)
-    robot = np.asarray(end_xy_m, dtype=float) + v_max_mps * t[None, :, None] * moves[:, None]
-    predicted = agents[None] + t[:, None, None] * np.asarray(agents_vel_mps, dtype=float)
-    # (moves, samples, agents)
-    distance = np.linalg.norm(robot[:, :, None, :] - predicted[None], axis=-1)
-    return float(distance.min(axis=(1, 2)).max())
+    paths = np.asarray(end_xy_m, dtype=float) + v_max_mps * t[None, :, None] * moves[:, None]
+    # The escape heading's closest approach, per path; the best of them is the room.
+    return float(paths_clearance(paths, t, agents_xy_m, agents_vel_mps).max())
