@@ -20,6 +20,12 @@ really is then is the error. People with a gap in their rows are left out. Veloc
 Prints one Markdown table per sequence: median / p90 error per estimator and horizon, and with
 ``--by-speed`` the ``last step`` errors by the person's speed. The README's "Real crowds: asking
 more room of later passes" quotes the default run.
+
+``--social-force A:B ...`` also predicts everyone present at once with a social-force model
+(Helbing and Molnar 1995): each person relaxes (``--tau``) toward the velocity they have now
+and is pushed from every other by ``A exp((r - d) / B)`` m/s^2, ``d`` the centre distance,
+``r`` two radii (0.6 m), weighted by 0.35 for people behind them; velocities are the mean of the
+last 0.4 s; ``A`` 0 is constant velocity on the same samples.
 """
 
 from __future__ import annotations
@@ -69,6 +75,45 @@ def kalman_states(z: np.ndarray, dt_s: float, q: float, sigma_m: float) -> np.nd
     return out
 
 
+def social_force_errors(
+    name: str, dt_s: float, horizons: list[float], strength: float, range_m: float, tau_s: float
+) -> dict[float, np.ndarray]:
+    """Errors of predicting everyone present at every fifth grid step ``h`` seconds ahead with a
+    social-force model among the people (``strength`` 0: constant velocity), people present at
+    both ends only."""
+    grid = replay_grid(name, dt_s)
+    at = [
+        dict(zip(grid.ped_id[a:b].tolist(), grid.xy_m[a:b], strict=True))
+        for a, b in itertools.pairwise(grid.offsets)
+    ]
+    w, steps = round(0.4 / dt_s), [round(h / dt_s) for h in horizons]
+    errors: dict[float, list[np.ndarray]] = {h: [] for h in horizons}
+    for k in range(w, grid.n_steps - max(steps), 5):
+        ids = [i for i in at[k] if i in at[k - w]]
+        if not ids:
+            continue
+        q = np.array([at[k][i] for i in ids])
+        v = (q - np.array([at[k - w][i] for i in ids])) / (w * dt_s)
+        preferred, u = v.copy(), v.copy()
+        predicted = {}
+        for t in range(1, max(steps) + 1):
+            d = q[:, None, :] - q[None, :, :]
+            dist = np.hypot(d[..., 0], d[..., 1]) + np.eye(len(q)) * 1e9
+            away = d / dist[..., None]
+            heading = u / (np.hypot(*u.T)[:, None] + 1e-9)
+            ahead = -(away * heading[:, None, :]).sum(-1)  # cos of the other's bearing
+            weight = 0.35 + 0.65 * (1.0 + ahead) / 2.0
+            push = strength * np.exp((0.6 - dist) / range_m) * weight
+            u = u + dt_s * ((preferred - u) / tau_s + (push[..., None] * away).sum(1))
+            q = q + dt_s * u
+            predicted[t] = q.copy()
+        for h_s, h in zip(horizons, steps, strict=True):
+            there = [j for j, i in enumerate(ids) if i in at[k + h]]
+            truth = np.array([at[k + h][ids[j]] for j in there]).reshape(-1, 2)
+            errors[h_s].append(np.hypot(*(predicted[h][there] - truth).T))
+    return {h: np.concatenate(e) for h, e in errors.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES), choices=SEQUENCES)
@@ -86,6 +131,14 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=2.0, help="samples skipped per person, s")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--by-speed", action="store_true")
+    ap.add_argument(
+        "--social-force",
+        nargs="*",
+        default=[],
+        metavar="A:B",
+        help="social-force strengths (m/s^2) and ranges (m) to compare with A 0",
+    )
+    ap.add_argument("--tau", type=float, default=0.5, help="social-force relaxation time, s")
     a = ap.parse_args()
     if a.warmup < max(a.windows):
         ap.error("--warmup must cover the longest of --windows")
@@ -138,6 +191,15 @@ def main() -> None:
                     median, p90 = (np.median(sel), np.quantile(sel, 0.9)) if len(sel) else (0, 0)
                     cells.append(f"{median:.2f} / {p90:.2f} ({len(sel)})")
                 print(f"| {lo:g}-{hi:g} | " + " | ".join(cells) + " |")
+        if a.social_force:
+            print(f"\n{name}: social-force prediction, median / p90 error, m\n")
+            print("| A, B | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
+            print("|---|" + "---|" * len(a.horizons))
+            for spec in ["0:1", *a.social_force]:
+                strength, range_m = map(float, spec.split(":"))
+                sf = social_force_errors(name, a.dt, a.horizons, strength, range_m, a.tau)
+                cells = [f"{np.median(sf[h]):.2f} / {np.quantile(sf[h], 0.9):.2f}" for h in sf]
+                print(f"| {strength:g}, {range_m:g} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
