@@ -33,8 +33,8 @@ agent through the horizon and end where converging agents leave no way out, whic
 names as its remaining failure and proposes to detect. Each optimised candidate then also loses
 ``escape_room_weight * max(0, escape_room_m - room)``, with ``room`` the
 :func:`~hdagap_planner.trap.escape_room` of its end point over ``escape_room_s`` (the agents at
-the velocities the plan predicts them with). Measured at ``paper-100`` it leans the right way
-without being shown to help (docs/experiments.md), so it stays off.
+the velocities the plan predicts them with). Measured at ``paper-100`` over 800 episodes it is
+not shown to help (83.8 % success against 82.2 %, p = 0.16; docs/experiments.md), so it stays off.
 
 The line's score leaves out the reference term ``||s - s_r||^2_Qr``. For a DAGap trajectory
 that term is what CFS had to change in a reference that already keeps clear of the agents, and it
