@@ -142,6 +142,17 @@ def main() -> None:
     a = ap.parse_args()
     if a.warmup < max(a.windows):
         ap.error("--warmup must cover the longest of --windows")
+    forces = [(0.0, 1.0)]
+    for spec in a.social_force:
+        try:
+            strength, range_m = (float(x) for x in spec.split(":"))
+        except ValueError:
+            ap.error(f"--social-force takes A:B pairs of numbers, got {spec!r}")
+        if strength < 0 or range_m <= 0:
+            ap.error(f"--social-force {spec}: A must be >= 0 and B > 0")
+        forces.append((strength, range_m))
+    if a.tau <= 0:
+        ap.error("--tau must be positive")
     warm = round(a.warmup / a.dt)
     for name in a.sequences:
         errors: dict[tuple[str, float], list[np.ndarray]] = {}
@@ -195,8 +206,7 @@ def main() -> None:
             print(f"\n{name}: social-force prediction, median / p90 error, m\n")
             print("| A, B | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
             print("|---|" + "---|" * len(a.horizons))
-            for spec in ["0:1", *a.social_force]:
-                strength, range_m = map(float, spec.split(":"))
+            for strength, range_m in forces:
                 sf = social_force_errors(name, a.dt, a.horizons, strength, range_m, a.tau)
                 cells = [f"{np.median(sf[h]):.2f} / {np.quantile(sf[h], 0.9):.2f}" for h in sf]
                 print(f"| {strength:g}, {range_m:g} | " + " | ".join(cells) + " |")
