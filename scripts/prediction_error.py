@@ -75,20 +75,30 @@ def kalman_states(z: np.ndarray, dt_s: float, q: float, sigma_m: float) -> np.nd
     return out
 
 
-def social_force_errors(
-    name: str, dt_s: float, horizons: list[float], strength: float, range_m: float, tau_s: float
-) -> dict[float, np.ndarray]:
-    """Errors of predicting everyone present at every fifth grid step ``h`` seconds ahead with a
-    social-force model among the people (``strength`` 0: constant velocity), people present at
-    both ends only."""
+def positions_by_step(name: str, dt_s: float) -> list[dict[int, np.ndarray]]:
+    """Who is where at each grid step of the replay (:func:`~hdagap_sim.recorded.replay_grid`),
+    as ``{person: position}`` per step."""
     grid = replay_grid(name, dt_s)
-    at = [
+    return [
         dict(zip(grid.ped_id[a:b].tolist(), grid.xy_m[a:b], strict=True))
         for a, b in itertools.pairwise(grid.offsets)
     ]
+
+
+def social_force_errors(
+    at: list[dict[int, np.ndarray]],
+    dt_s: float,
+    horizons: list[float],
+    strength: float,
+    range_m: float,
+    tau_s: float,
+) -> dict[float, np.ndarray]:
+    """Errors of predicting everyone present (``at``, :func:`positions_by_step`) at every fifth
+    grid step ``h`` seconds ahead with a social-force model among the people (``strength`` 0:
+    constant velocity), people present at both ends only."""
     w, steps = round(0.4 / dt_s), [round(h / dt_s) for h in horizons]
     errors: dict[float, list[np.ndarray]] = {h: [] for h in horizons}
-    for k in range(w, grid.n_steps - max(steps), 5):
+    for k in range(w, len(at) - max(steps), 5):
         ids = [i for i in at[k] if i in at[k - w]]
         if not ids:
             continue
@@ -206,8 +216,9 @@ def main() -> None:
             print(f"\n{name}: social-force prediction, median / p90 error, m\n")
             print("| A, B | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
             print("|---|" + "---|" * len(a.horizons))
+            at = positions_by_step(name, a.dt)
             for strength, range_m in forces:
-                sf = social_force_errors(name, a.dt, a.horizons, strength, range_m, a.tau)
+                sf = social_force_errors(at, a.dt, a.horizons, strength, range_m, a.tau)
                 cells = [f"{np.median(sf[h]):.2f} / {np.quantile(sf[h], 0.9):.2f}" for h in sf]
                 print(f"| {strength:g}, {range_m:g} | " + " | ".join(cells) + " |")
 
