@@ -46,6 +46,7 @@ from hdagap_safety.reference import ReferenceParams
 from hdagap_safety.ssa import SSAParams
 from hdagap_safety.staleness import StalenessMonitor, StalenessParams, braking_command
 from hdagap_sim.scenarios import Scenario
+from hdagap_tracking.beams import BeamScan
 from hdagap_tracking.detection import DetectorParams, detect_agents_with_covariance
 from hdagap_tracking.tracker import MultiTargetTracker, TrackerParams
 from hdagap_tracking.uncertainty import UncertaintyParams, robust_safe_distances
@@ -247,6 +248,11 @@ class TrackingCore:
         else:
             scan = checked.scan
             detections, covariances = detect_agents_with_covariance(scan, odom, self.detector)
+            beams = (
+                BeamScan.from_scan(scan, odom, self.detector.range_noise_sigma_m)
+                if self.tracker.params.beam_update
+                else None
+            )
             self.tracker.update(
                 detections,
                 scan.stamp_s,
@@ -254,6 +260,7 @@ class TrackingCore:
                 scan.range_max_m,
                 covariances,
                 sensor_sector_rad=scan_sector(scan, odom.yaw_rad),
+                beams=beams,
             )
         tracks = self.tracker.tracks()
         self.timings_s["detect_track"].append(time.perf_counter() - c0)

@@ -13,7 +13,10 @@ Each scan's detections update a set of constant-velocity Kalman tracks
    from taking a detection that a well-known track explains.
 3. **Update** assigned tracks; a tentative track is confirmed after ``confirm_hits`` hits. A
    detection that may be the merged blob of its track and a missed neighbour counts with a
-   covariance widened by half their separation.
+   covariance widened by half their separation. With ``beam_update`` (and the scan's returns
+   given), a confirmed track that explains at least ``beam_min`` returns is updated from those
+   instead, whether or not a detection was assigned to it (:mod:`hdagap_tracking.beams`): where
+   agents overlap, each track takes the part of the blob that is its own.
 4. **Misses.** A missed tentative track is deleted. A missed confirmed track is *expected to be
    seen* when its predicted nearest point lies well inside the sensor range and no detection
    explains its absence: none is nearer along its bearing (occlusion), none is within two radii
@@ -44,7 +47,9 @@ from scipy.stats import chi2
 
 from hdagap_msgs_py.types import TRACK_DTYPE, Counters, FloatArray
 from hdagap_msgs_py.validation import NON_NEGATIVE, OPEN_UNIT_INTERVAL, POSITIVE, at_least, require
+from hdagap_tracking import beams as beams_mod
 from hdagap_tracking import kalman
+from hdagap_tracking.beams import BeamScan
 
 _UNASSIGNABLE = 1e9
 """Assignment cost of a pair outside the gate."""
@@ -78,6 +83,22 @@ class TrackerParams:
             point is this much inside the sensor range. The detector drops caps whose nearest
             point is within ~2 noise deviations of the range limit, and prediction errors add a
             little.
+        beam_update: update confirmed tracks from the scan's returns they explain instead of
+            from detections (:mod:`hdagap_tracking.beams`), when the update gets the beams.
+        beam_min: returns a confirmed track needs for a beam update; with fewer it takes its
+            detection as before.
+        beam_gate_sigmas: a return belongs to the track it meets first within this many
+            standard deviations of the predicted range.
+        beam_grazing_fraction: and only when its beam passes within this fraction of a radius
+            of the predicted centre.
+        beam_censor_sigmas: and only when the predicted range is this many range-noise
+            deviations inside the maximum range (the detector's ``censoring_band_sigmas``):
+            nearer the limit the returns that survive censoring read short.
+        beam_rim_m: a return goes to no track when its beam passes within this much outside
+            the predicted rim of a nearer one (whose edge may be off by a few mm).
+        beam_floor_m: standard deviation of a bias shared by one agent's returns (the
+            detector's ``covariance_floor_m``).
+        beam_iterations: linearisation points of the iterated update.
     """
 
     agent_radius_m: float = 0.05
@@ -90,6 +111,14 @@ class TrackerParams:
     max_coast_s: float = 2.0
     max_position_sigma_m: float = 0.05
     visibility_margin_m: float = 0.025
+    beam_update: bool = False
+    beam_min: int = 3
+    beam_gate_sigmas: float = 3.0
+    beam_grazing_fraction: float = 0.95
+    beam_censor_sigmas: float = 2.0
+    beam_rim_m: float = 0.005
+    beam_floor_m: float = 0.0015
+    beam_iterations: int = 3
 
     def __post_init__(self) -> None:
         require(
@@ -105,6 +134,13 @@ class TrackerParams:
             max_coast_s=NON_NEGATIVE,
             max_position_sigma_m=POSITIVE,
             visibility_margin_m=NON_NEGATIVE,
+            beam_min=at_least(1),
+            beam_gate_sigmas=POSITIVE,
+            beam_grazing_fraction=OPEN_UNIT_INTERVAL,
+            beam_censor_sigmas=NON_NEGATIVE,
+            beam_rim_m=NON_NEGATIVE,
+            beam_floor_m=NON_NEGATIVE,
+            beam_iterations=at_least(1),
         )
 
 
@@ -116,7 +152,8 @@ class MultiTargetTracker:
         counters: event counts: ``tracker.births``, ``tracker.confirmations``,
             ``tracker.deletions_missed``, ``tracker.deletions_coasted``,
             ``tracker.deletions_uncertain``, ``tracker.births_suppressed``,
-            ``tracker.time_reset``.
+            ``tracker.time_reset``, ``tracker.beam_updates`` (track updates from the scan's
+            returns).
     """
 
     def __init__(self, params: TrackerParams | None = None) -> None:
@@ -154,6 +191,7 @@ class MultiTargetTracker:
         sensor_range_m: float,
         detection_cov_m2: FloatArray | None = None,
         sensor_sector_rad: tuple[float, float] | None = None,
+        beams: BeamScan | None = None,
     ) -> None:
         """Advance to a scan and take in its detections.
 
@@ -167,6 +205,7 @@ class MultiTargetTracker:
             sensor_sector_rad: for a scan that covers only a sector, its first and last beam
                 bearing in ``odom`` (counter-clockwise); ``None`` for a full circle. Tracks not
                 wholly inside it are not expected to be seen: they coast.
+            beams: the scan's returns, for :attr:`TrackerParams.beam_update`.
         """
         prm = self.params
         z = np.asarray(detections_m, dtype=float).reshape(-1, 2)
@@ -185,10 +224,16 @@ class MultiTargetTracker:
         self._stamp_s = stamp_s
 
         track_rows, det_rows, gated = self._associate(z, r)
-        fragments = self._fragments(z, gated, track_rows)
-        missed = _complement(track_rows, len(self._ids))
-        r_used = self._merge_inflated(track_rows, z[det_rows], r[det_rows], missed)
-        self._update_assigned(track_rows, z[det_rows], r_used, stamp_s)
+        beam_rows, owner = self._attribute_beams(beams)
+        seen = np.union1d(track_rows, beam_rows)
+        fragments = self._fragments(z, gated, seen)
+        missed = _complement(seen, len(self._ids))
+        by_detection = ~np.isin(track_rows, beam_rows)
+        r_used = self._merge_inflated(
+            track_rows[by_detection], z[det_rows[by_detection]], r[det_rows[by_detection]], missed
+        )
+        self._update_assigned(track_rows[by_detection], z[det_rows[by_detection]], r_used, stamp_s)
+        self._update_from_beams(beam_rows, beams, owner, stamp_s)
         origin = np.asarray(sensor_origin_xy_m, dtype=float)
         self._count_misses(missed, z, origin, sensor_range_m, sensor_sector_rad)
         self._delete_stale(stamp_s)
@@ -271,12 +316,58 @@ class MultiTargetTracker:
         half_gap *= near[..., None]
         return r + np.einsum("ami,amj->aij", half_gap, half_gap)
 
+    def _attribute_beams(self, beams: BeamScan | None) -> tuple[np.ndarray, np.ndarray]:
+        """The confirmed tracks with at least ``beam_min`` of the scan's returns, and the track
+        row of each return (``-1``: none of those)."""
+        prm = self.params
+        none = np.zeros(0, dtype=int)
+        if beams is None or not prm.beam_update or not self._confirmed.any():
+            return none, np.full(0 if beams is None else len(beams.ranges_m), -1)
+        confirmed = np.flatnonzero(self._confirmed)
+        owner = beams_mod.attribute_beams(
+            beams,
+            self._x[confirmed, :2],
+            self._p[confirmed, :2, :2],
+            prm.agent_radius_m,
+            prm.beam_gate_sigmas,
+            prm.beam_grazing_fraction,
+            prm.beam_censor_sigmas,
+            prm.beam_rim_m,
+        )
+        owned = owner >= 0
+        enough = np.bincount(owner[owned], minlength=len(confirmed)) >= prm.beam_min
+        rows = np.full(len(owner), -1)
+        keep = owned & enough[np.where(owned, owner, 0)]
+        rows[keep] = confirmed[owner[keep]]
+        return confirmed[enough], rows
+
+    def _update_from_beams(
+        self, rows: np.ndarray, beams: BeamScan | None, owner: np.ndarray, stamp_s: float
+    ) -> None:
+        if len(rows) == 0 or beams is None:
+            return
+        prm = self.params
+        self._x, self._p = beams_mod.update_from_beams(
+            self._x,
+            self._p,
+            beams,
+            owner,
+            prm.agent_radius_m,
+            prm.beam_floor_m,
+            prm.beam_iterations,
+        )
+        self.counters.incr("tracker.beam_updates", len(rows))
+        self._mark_hit(rows, stamp_s)
+
     def _update_assigned(
         self, rows: np.ndarray, z: FloatArray, r: FloatArray, stamp_s: float
     ) -> None:
         if len(rows) == 0:
             return
         self._x[rows], self._p[rows] = kalman.update(self._x[rows], self._p[rows], z, r)
+        self._mark_hit(rows, stamp_s)
+
+    def _mark_hit(self, rows: np.ndarray, stamp_s: float) -> None:
         was_confirmed = self._confirmed[rows]
         self._hits[rows] += 1
         self._misses[rows] = 0

@@ -18,6 +18,7 @@ from hdagap_bringup.stack import PlanningCore, SafetyCore, StackParams, Tracking
 from hdagap_msgs_py.types import LaserScanData, Plan, RobotState, SafeDistances, empty_tracks
 from hdagap_sim.lidar import cast_scan
 from hdagap_sim.scenarios import get_scenario
+from hdagap_tracking import kalman
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 START, END = "<!-- bad-input-table:start -->", "<!-- bad-input-table:end -->"
@@ -56,7 +57,12 @@ def _with_ranges(scan: LaserScanData, edit: Callable[[np.ndarray], None]) -> Las
 
 def _tracking_row(label: str, bad: Callable[[float], LaserScanData]) -> Row:
     core, t = _tracking()
-    sigma0 = math.sqrt(core.tracker.tracks()["cov"][0, 0, 0])
+    before = core.tracker.tracks()
+    # What the track's position deviation would be if the scan updated nothing.
+    _, p_pred = kalman.predict(
+        np.zeros((1, 4)), before["cov"][:1], DT, PARAMS.tracker.process_noise_q_m2ps3
+    )
+    sigma_pred = math.sqrt(p_pred[0, 0, 0])
     tracks = core.step(bad(t), _pose(t))
     counted = ", ".join(f"`{k}`" for k in core.counters.values) or "none"
     if len(tracks) == 0:
@@ -64,7 +70,7 @@ def _tracking_row(label: str, bad: Callable[[float], LaserScanData]) -> Row:
     else:
         err_mm = 1000 * math.hypot(tracks["x"][0] - AGENT[0, 0], tracks["y"][0] - AGENT[0, 1])
         sigma = math.sqrt(tracks["cov"][0, 0, 0])
-        how = "coasts (predicted only)" if sigma > sigma0 else "updated"
+        how = "updated" if sigma < sigma_pred * (1 - 1e-9) else "coasts (predicted only)"
         effect = f"{len(tracks)} track, {how}, {err_mm:.1f} mm from the agent"
     if "time_backwards" in core.last_causes:
         effect = f"tracks reset ({effect}; `tracker.time_reset` = 1)"

@@ -32,6 +32,14 @@ tracking:
       max_coast_s: 2.0
       max_position_sigma_m: 0.05
       visibility_margin_m: 0.025
+      beam_update: false
+      beam_min: 3
+      beam_gate_sigmas: 3.0
+      beam_grazing_fraction: 0.95
+      beam_censor_sigmas: 2.0
+      beam_rim_m: 0.005
+      beam_floor_m: 0.0015
+      beam_iterations: 3
     odom_wait_s: 0.05
     stats_file: ''
     scheduling: normal
