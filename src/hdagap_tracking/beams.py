@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hdagap_msgs_py.types import FloatArray, LaserScanData, RobotState
+from hdagap_tracking.detection import valid_returns
 
 _MIN_SINE = 0.3
 """Smallest ``sqrt(1 - (offset / r)^2)`` used in a Jacobian: an iterate that moved a beam to
@@ -66,13 +67,7 @@ class BeamScan:
     def from_scan(cls, scan: LaserScanData, pose: RobotState, sigma_m: float) -> BeamScan:
         """The scan's valid returns (finite, within ``[range_min, range_max]``, positive)."""
         ranges = np.asarray(scan.ranges_m, dtype=float)
-        with np.errstate(invalid="ignore"):
-            valid = (
-                np.isfinite(ranges)
-                & (ranges >= scan.range_min_m)
-                & (ranges <= scan.range_max_m)
-                & (ranges > 0.0)
-            )
+        valid = valid_returns(scan)
         return cls(
             origin_xy_m=np.array(pose.position, dtype=float),
             bearings_rad=pose.yaw_rad + scan.angles_rad[valid],

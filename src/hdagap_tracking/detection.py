@@ -230,6 +230,18 @@ def detect_agents_with_covariance(
     return np.column_stack([centres.real, centres.imag]), rot @ cov @ rot.T
 
 
+def valid_returns(scan: LaserScanData) -> npt.NDArray[np.bool_]:
+    """Which beams returned a hit: finite, positive, within ``[range_min, range_max]``."""
+    ranges = np.asarray(scan.ranges_m, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return (
+            np.isfinite(ranges)
+            & (ranges >= scan.range_min_m)
+            & (ranges <= scan.range_max_m)
+            & (ranges > 0.0)
+        )
+
+
 def _segment(
     scan: LaserScanData, params: DetectorParams
 ) -> tuple[ComplexArray, FloatArray, IntArray]:
@@ -242,13 +254,8 @@ def _segment(
     """
     ranges = np.asarray(scan.ranges_m, dtype=float)
     n_beams = len(ranges)
+    valid = valid_returns(scan)
     with np.errstate(invalid="ignore"):
-        valid = (
-            np.isfinite(ranges)
-            & (ranges >= scan.range_min_m)
-            & (ranges <= scan.range_max_m)
-            & (ranges > 0.0)
-        )
         # A beam without a return (inf, beyond range_max) is evidence of free space and may
         # separate two agents; an invalid reading (NaN, below range_min, zero) is not.
         free = ranges > scan.range_max_m

@@ -84,7 +84,9 @@ class TrackerParams:
             point is within ~2 noise deviations of the range limit, and prediction errors add a
             little.
         beam_update: update confirmed tracks from the scan's returns they explain instead of
-            from detections (:mod:`hdagap_tracking.beams`), when the update gets the beams.
+            from detections (:mod:`hdagap_tracking.beams`), when the update gets the beams. Off
+            by default: at paper-100 it raised success from 82.2 to 86.0 % over 800 episodes,
+            but paper-50 and paper-20 did not stay as good (docs/experiments.md).
         beam_min: returns a confirmed track needs for a beam update; with fewer it takes its
             detection as before.
         beam_gate_sigmas: a return belongs to the track it meets first within this many
