@@ -34,6 +34,7 @@ Only the scan and the predicted tracks go in: no ground truth.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -76,9 +77,9 @@ class BeamScan:
             range_max_m=scan.range_max_m,
         )
 
-    @property
+    @cached_property
     def directions(self) -> FloatArray:
-        """Unit beam directions, shape (n, 2)."""
+        """Unit beam directions, shape (n, 2) (computed once: attribution and update use it)."""
         return np.column_stack([np.cos(self.bearings_rad), np.sin(self.bearings_rad)])
 
 
@@ -96,6 +97,16 @@ def _hit(
     offset2 = np.sum(w * w, axis=-1) - along**2
     sine = np.sqrt(np.clip(1.0 - offset2 / radius_m**2, 0.0, None))
     return along - radius_m * sine, along, offset2, sine
+
+
+def _range_and_jacobian(
+    u: FloatArray, w: FloatArray, radius_m: float
+) -> tuple[FloatArray, FloatArray]:
+    """Range along beams ``u`` (n, 2) to circles at ``w`` (n, 2) and its derivative with respect
+    to the centre, ``u + (w - (u.w) u) / sqrt(r^2 - offset^2)`` (bounded near the rim)."""
+    t, along, _, sine = _hit(u, w, radius_m)
+    g = u + (w - along[:, None] * u) / (radius_m * np.maximum(sine, _MIN_SINE)[:, None])
+    return t, g
 
 
 def attribute_beams(
@@ -144,11 +155,8 @@ def attribute_beams(
     )
     if not hit.any():
         return owner
-    t_first, _, _, sine = _hit(u[hit], w[first[hit]], radius_m)
-    # Derivative of the range with respect to the centre, and its predicted variance.
-    u_h, w_h = u[hit], w[first[hit]]
-    perpendicular = w_h - along[rows[hit], first[hit], None] * u_h
-    g = u_h + perpendicular / (radius_m * np.maximum(sine, _MIN_SINE)[:, None])
+    # The predicted range, its derivative with respect to the centre, and its variance.
+    t_first, g = _range_and_jacobian(u[hit], w[first[hit]], radius_m)
     var = beams.sigma_m**2 + np.einsum("bi,bij,bj->b", g, cov_pos_m2[first[hit]], g)
     ok = (np.abs(beams.ranges_m[hit] - t_first) <= gate_sigmas * np.sqrt(var)) & (
         t_first <= beams.range_max_m - censor_sigmas * beams.sigma_m
@@ -194,8 +202,7 @@ def update_from_beams(
     pos = prior_x[:, :2].copy()
     for _ in range(iterations):
         w = pos[beam_row] - beams.origin_xy_m
-        t, along, _, sine = _hit(u, w, radius_m)
-        g = u + (w - along[:, None] * u) / (radius_m * np.maximum(sine, _MIN_SINE)[:, None])
+        t, g = _range_and_jacobian(u, w, radius_m)
         # Linearised about pos: rho - h(pos) + G (pos - prior) ~ G (p - prior).
         r_lin = rho - t + np.sum(g * (pos - prior_x[:, :2])[beam_row], axis=1)
         info = np.zeros((n_rows, 2, 2))

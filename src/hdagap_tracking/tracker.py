@@ -230,11 +230,11 @@ class MultiTargetTracker:
         seen = np.union1d(track_rows, beam_rows)
         fragments = self._fragments(z, gated, seen)
         missed = _complement(seen, len(self._ids))
+        # Tracks updated from their returns take no detection.
         by_detection = ~np.isin(track_rows, beam_rows)
-        r_used = self._merge_inflated(
-            track_rows[by_detection], z[det_rows[by_detection]], r[det_rows[by_detection]], missed
-        )
-        self._update_assigned(track_rows[by_detection], z[det_rows[by_detection]], r_used, stamp_s)
+        det_tracks, det_used = track_rows[by_detection], det_rows[by_detection]
+        r_used = self._merge_inflated(det_tracks, z[det_used], r[det_used], missed)
+        self._update_assigned(det_tracks, z[det_used], r_used, stamp_s)
         self._update_from_beams(beam_rows, beams, owner, stamp_s)
         origin = np.asarray(sensor_origin_xy_m, dtype=float)
         self._count_misses(missed, z, origin, sensor_range_m, sensor_sector_rad)
