@@ -27,6 +27,12 @@ of the beams.
    L)^-1``. The prediction is the prior, so an agent of which the scan shows a few beams only
    (partly hidden behind another) moves as little as those beams deserve, where a fit of those
    beams alone could put it anywhere along the arc.
+3. **Validation** (:func:`shift_mahalanobis2`). The update moves the centre by ``d``; if the
+   returns are the track's agent, ``d ~ N(0, P_prior - P_post)`` (the part of the prior the
+   returns resolve). A shift outside the tracker's chi-square gate says the returns are not
+   (only) that agent: typically an untracked agent that walked out in front of the tracked one
+   from the blob they formed, whose returns lie a centimetre or two short of the predicted
+   circle and would drag the track onto it. The tracker then discards the update.
 
 Only the scan and the predicted tracks go in: no ground truth.
 """
@@ -221,3 +227,28 @@ def update_from_beams(
     x_out[rows] = post_x
     p_out[rows] = 0.5 * (post_p + np.swapaxes(post_p, 1, 2))
     return x_out, p_out
+
+
+def shift_mahalanobis2(
+    prior_x: FloatArray, prior_p: FloatArray, post_x: FloatArray, post_p: FloatArray
+) -> FloatArray:
+    """Squared Mahalanobis length of an update's position shift, one per row.
+
+    Under the model the shift ``d = post - prior`` of the centre is ``N(0, C)`` with ``C =
+    P_prior - P_post`` (position blocks), so ``d^T C^+ d`` is chi-square with as many degrees
+    of freedom as the returns fix (2, or 1 for a few returns along one line; the
+    pseudo-inverse ``C^+`` ignores the axis they leave free, along which ``d`` is zero).
+
+    Args:
+        prior_x, post_x: (m, 4) states before and after.
+        prior_p, post_p: (m, 4, 4) covariances before and after.
+
+    Returns:
+        (m,) squared lengths.
+    """
+    d = post_x[:, :2] - prior_x[:, :2]
+    c = prior_p[:, :2, :2] - post_p[:, :2, :2]
+    c = 0.5 * (c + np.swapaxes(c, 1, 2))
+    # rcond well above round-off: C's eigenvalues are differences of covariances of ~1e-6 m^2.
+    c_plus = np.linalg.pinv(c, rcond=1e-9, hermitian=True)
+    return np.einsum("ri,rij,rj->r", d, c_plus, d)

@@ -16,7 +16,9 @@ Each scan's detections update a set of constant-velocity Kalman tracks
    covariance widened by half their separation. With ``beam_update`` (and the scan's returns
    given), a confirmed track that explains at least ``beam_min`` returns is updated from those
    instead, whether or not a detection was assigned to it (:mod:`hdagap_tracking.beams`): where
-   agents overlap, each track takes the part of the blob that is its own.
+   agents overlap, each track takes the part of the blob that is its own. An update that moves
+   the track outside the same chi-square gate (the returns are not its agent alone) is
+   discarded, and the track takes its detection, if any, as without the returns.
 4. **Misses.** A missed tentative track is deleted. A missed confirmed track is *expected to be
    seen* when its predicted nearest point lies well inside the sensor range and no detection
    explains its absence: none is nearer along its bearing (occlusion), none is within two radii
@@ -71,7 +73,7 @@ class TrackerParams:
             paper's velocity components are uniform in +-[0.005, 0.02] m/s (RMS 0.014 m/s);
             0.025 m/s puts the largest at 0.8 sigma.
         gate_probability: probability mass of the chi-square (2 dof) validation gate; 0.999
-            gives a gate of 13.8.
+            gives a gate of 13.8. A beam update must move its track within the same gate.
         confirm_hits: updates after which a tentative track is confirmed (and reported). Three
             scans (0.2 s) suppress the rare spurious split of one agent into two.
         max_misses: consecutive misses, while expected to be seen, that delete a confirmed
@@ -155,7 +157,7 @@ class MultiTargetTracker:
             ``tracker.deletions_missed``, ``tracker.deletions_coasted``,
             ``tracker.deletions_uncertain``, ``tracker.births_suppressed``,
             ``tracker.time_reset``, ``tracker.beam_updates`` (track updates from the scan's
-            returns).
+            returns), ``tracker.beam_updates_rejected`` (updates outside the gate, discarded).
     """
 
     def __init__(self, params: TrackerParams | None = None) -> None:
@@ -227,6 +229,7 @@ class MultiTargetTracker:
 
         track_rows, det_rows, gated = self._associate(z, r)
         beam_rows, owner = self._attribute_beams(beams)
+        beam_rows, beam_x, beam_p = self._beam_posterior(beam_rows, beams, owner)
         seen = np.union1d(track_rows, beam_rows)
         fragments = self._fragments(z, gated, seen)
         missed = _complement(seen, len(self._ids))
@@ -235,7 +238,7 @@ class MultiTargetTracker:
         det_tracks, det_used = track_rows[by_detection], det_rows[by_detection]
         r_used = self._merge_inflated(det_tracks, z[det_used], r[det_used], missed)
         self._update_assigned(det_tracks, z[det_used], r_used, stamp_s)
-        self._update_from_beams(beam_rows, beams, owner, stamp_s)
+        self._commit_beams(beam_rows, beam_x, beam_p, stamp_s)
         origin = np.asarray(sensor_origin_xy_m, dtype=float)
         self._count_misses(missed, z, origin, sensor_range_m, sensor_sector_rad)
         self._delete_stale(stamp_s)
@@ -343,13 +346,15 @@ class MultiTargetTracker:
         rows[keep] = confirmed[owner[keep]]
         return confirmed[enough], rows
 
-    def _update_from_beams(
-        self, rows: np.ndarray, beams: BeamScan | None, owner: np.ndarray, stamp_s: float
-    ) -> None:
+    def _beam_posterior(
+        self, rows: np.ndarray, beams: BeamScan | None, owner: np.ndarray
+    ) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """The rows whose beam update passes the gate, and the updated states and covariances
+        (of every row; only those rows are to be taken)."""
         if len(rows) == 0 or beams is None:
-            return
+            return rows, self._x, self._p
         prm = self.params
-        self._x, self._p = beams_mod.update_from_beams(
+        x, p = beams_mod.update_from_beams(
             self._x,
             self._p,
             beams,
@@ -358,6 +363,15 @@ class MultiTargetTracker:
             prm.beam_floor_m,
             prm.beam_iterations,
         )
+        d2 = beams_mod.shift_mahalanobis2(self._x[rows], self._p[rows], x[rows], p[rows])
+        valid = d2 <= self._gate
+        self.counters.incr("tracker.beam_updates_rejected", int(np.count_nonzero(~valid)))
+        return rows[valid], x, p
+
+    def _commit_beams(self, rows: np.ndarray, x: FloatArray, p: FloatArray, stamp_s: float) -> None:
+        if len(rows) == 0:
+            return
+        self._x[rows], self._p[rows] = x[rows], p[rows]
         self.counters.incr("tracker.beam_updates", len(rows))
         self._mark_hit(rows, stamp_s)
 

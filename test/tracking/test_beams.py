@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import copy
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
+from scipy.stats import chi2
 
-from hdagap_msgs_py.types import RobotState
-from hdagap_tracking.beams import BeamScan, attribute_beams, update_from_beams
+from hdagap_msgs_py.types import LaserScanData, RobotState
+from hdagap_tracking.beams import (
+    BeamScan,
+    attribute_beams,
+    shift_mahalanobis2,
+    update_from_beams,
+)
 from hdagap_tracking.detection import DetectorParams, detect_agents_with_covariance
 from hdagap_tracking.tracker import MultiTargetTracker, TrackerParams
 
@@ -132,6 +139,78 @@ def test_rows_without_returns_are_unchanged(lidar: SimulatedLidar) -> None:
     np.testing.assert_array_equal(x1[1], x[1])
     np.testing.assert_array_equal(p1[1], p[1])
     assert abs(x1[0, 0] - 0.12) < 0.0005
+
+
+def test_the_shift_of_an_update_from_the_agents_own_returns_is_chi_square(
+    lidar: SimulatedLidar,
+) -> None:
+    # The prior is drawn from its own covariance around the truth, the returns are the agent's:
+    # the shift's squared Mahalanobis length is then chi-square with 2 degrees of freedom.
+    rng = np.random.default_rng(11)
+    truth = np.array([0.13, 0.03])
+    p = np.diag([4e-6, 2e-6, 1e-4, 1e-4])[None]
+    p[0, 0, 1] = p[0, 1, 0] = 1e-6
+    d2 = []
+    for _ in range(400):
+        beams = beams_of(lidar, [truth.tolist()], rng=rng)
+        x = np.concatenate([rng.multivariate_normal(truth, p[0, :2, :2]), [0.0, 0.0]])[None]
+        owner = attribute(beams, [x[0, :2].tolist()], grazing=0.8)
+        x1, p1 = update_from_beams(x, p, beams, owner, RADIUS_M, 0.0, 3)
+        d2.append(shift_mahalanobis2(x, p, x1, p1)[0])
+    assert 1.7 < np.mean(d2) < 2.3
+    assert 0.02 < np.mean(np.asarray(d2) > chi2.ppf(0.95, 2)) < 0.09
+
+
+def emerging_in_front(lidar: SimulatedLidar, rng: np.random.Generator) -> tuple[BeamScan, list]:
+    """A tracked agent and, 2 cm nearer the sensor and 1 cm aside, an untracked one walking out
+    of the blob they formed: it hides most of the tracked one, and its returns lie within the
+    range gate of the tracked one's predicted circle."""
+    tracked, untracked = [0.15, 0.0], [0.131, 0.01]
+    return beams_of(lidar, [tracked, untracked], rng=rng), tracked
+
+
+def test_an_untracked_agent_in_front_drags_the_update_outside_the_gate(
+    lidar: SimulatedLidar,
+) -> None:
+    rng = np.random.default_rng(5)
+    gate = chi2.ppf(0.999, 2)
+    p = np.diag([1.6e-6, 1.6e-6, 4e-6, 4e-6])[None]
+    moved, rejected = [], 0
+    for _ in range(20):
+        beams, tracked = emerging_in_front(lidar, rng)
+        x = np.array([[*tracked, 0.0, 0.0]])
+        owner = attribute(beams, [tracked], sd_m=0.00125)
+        x1, p1 = update_from_beams(x, p, beams, owner, RADIUS_M, 0.0015, 3)
+        moved.append(np.hypot(*(x1[0, :2] - tracked)))
+        rejected += bool(shift_mahalanobis2(x, p, x1, p1)[0] > gate)
+    # Taken, the returns would pull the track 3-4 mm towards the agent in front in one scan.
+    assert np.median(moved) > 0.003
+    assert rejected >= 18
+
+
+def test_the_tracker_discards_an_update_outside_the_gate(lidar: SimulatedLidar) -> None:
+    rng = np.random.default_rng(2)
+    tracker = MultiTargetTracker(TrackerParams(beam_update=True))
+    detector = DetectorParams()
+
+    def step(t: MultiTargetTracker, k: int, scan: LaserScanData, with_beams: bool) -> None:
+        z, cov = detect_agents_with_covariance(scan, AT_ORIGIN, detector)
+        beams = BeamScan.from_scan(scan, AT_ORIGIN, SIGMA_M) if with_beams else None
+        t.update(z, 0.1 * k, np.zeros(2), scan.range_max_m, cov, beams=beams)
+
+    # The agent alone for 3 s: a confirmed, well-known track, updated from its returns.
+    for k in range(30):
+        step(tracker, k, lidar.scan([[0.15, 0.0]], rng=rng, stamp_s=0.1 * k), True)
+    assert tracker.counters.values["tracker.beam_updates"] >= 25
+    assert tracker.counters.values.get("tracker.beam_updates_rejected", 0) == 0
+    # Then the untracked agent is in front of it: the update is discarded, and the track takes
+    # its detection exactly as a tracker given no returns does.
+    scan = lidar.scan([[0.15, 0.0], [0.131, 0.01]], rng=rng, stamp_s=3.0)
+    without = copy.deepcopy(tracker)
+    step(tracker, 30, scan, True)
+    step(without, 30, scan, False)
+    assert tracker.counters.values["tracker.beam_updates_rejected"] == 1
+    np.testing.assert_array_equal(tracker.tracks(), without.tracks())
 
 
 def crossing(beam_update: bool, seed: int, lidar: SimulatedLidar) -> tuple[float, float, float]:
