@@ -161,12 +161,10 @@ def test_the_shift_of_an_update_from_the_agents_own_returns_is_chi_square(
     assert 0.02 < np.mean(np.asarray(d2) > chi2.ppf(0.95, 2)) < 0.09
 
 
-def emerging_in_front(lidar: SimulatedLidar, rng: np.random.Generator) -> tuple[BeamScan, list]:
-    """A tracked agent and, 2 cm nearer the sensor and 1 cm aside, an untracked one walking out
-    of the blob they formed: it hides most of the tracked one, and its returns lie within the
-    range gate of the tracked one's predicted circle."""
-    tracked, untracked = [0.15, 0.0], [0.131, 0.01]
-    return beams_of(lidar, [tracked, untracked], rng=rng), tracked
+TRACKED, IN_FRONT = [0.15, 0.0], [0.131, 0.01]
+"""A tracked agent and, 2 cm nearer the sensor and 1 cm aside, an untracked one walking out of
+the blob they formed: it hides most of the tracked one, and its returns lie within the range
+gate of the tracked one's predicted circle."""
 
 
 def test_an_untracked_agent_in_front_drags_the_update_outside_the_gate(
@@ -177,11 +175,11 @@ def test_an_untracked_agent_in_front_drags_the_update_outside_the_gate(
     p = np.diag([1.6e-6, 1.6e-6, 4e-6, 4e-6])[None]
     moved, rejected = [], 0
     for _ in range(20):
-        beams, tracked = emerging_in_front(lidar, rng)
-        x = np.array([[*tracked, 0.0, 0.0]])
-        owner = attribute(beams, [tracked], sd_m=0.00125)
+        beams = beams_of(lidar, [TRACKED, IN_FRONT], rng=rng)
+        x = np.array([[*TRACKED, 0.0, 0.0]])
+        owner = attribute(beams, [TRACKED], sd_m=0.00125)
         x1, p1 = update_from_beams(x, p, beams, owner, RADIUS_M, 0.0015, 3)
-        moved.append(np.hypot(*(x1[0, :2] - tracked)))
+        moved.append(np.hypot(*(x1[0, :2] - TRACKED)))
         rejected += bool(shift_mahalanobis2(x, p, x1, p1)[0] > gate)
     # Taken, the returns would pull the track 3-4 mm towards the agent in front in one scan.
     assert np.median(moved) > 0.003
@@ -200,12 +198,12 @@ def test_the_tracker_discards_an_update_outside_the_gate(lidar: SimulatedLidar) 
 
     # The agent alone for 3 s: a confirmed, well-known track, updated from its returns.
     for k in range(30):
-        step(tracker, k, lidar.scan([[0.15, 0.0]], rng=rng, stamp_s=0.1 * k), True)
+        step(tracker, k, lidar.scan([TRACKED], rng=rng, stamp_s=0.1 * k), True)
     assert tracker.counters.values["tracker.beam_updates"] >= 25
     assert tracker.counters.values.get("tracker.beam_updates_rejected", 0) == 0
     # Then the untracked agent is in front of it: the update is discarded, and the track takes
     # its detection exactly as a tracker given no returns does.
-    scan = lidar.scan([[0.15, 0.0], [0.131, 0.01]], rng=rng, stamp_s=3.0)
+    scan = lidar.scan([TRACKED, IN_FRONT], rng=rng, stamp_s=3.0)
     without = copy.deepcopy(tracker)
     step(tracker, 30, scan, True)
     step(without, 30, scan, False)
