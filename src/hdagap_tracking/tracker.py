@@ -86,9 +86,10 @@ class TrackerParams:
             point is within ~2 noise deviations of the range limit, and prediction errors add a
             little.
         beam_update: update confirmed tracks from the scan's returns they explain instead of
-            from detections (:mod:`hdagap_tracking.beams`), when the update gets the beams. Off
-            by default: at paper-100 it raised success from 82.2 to 86.0 % over 800 episodes,
-            but paper-50 and paper-20 did not stay as good (docs/experiments.md).
+            from detections (:mod:`hdagap_tracking.beams`), when the update gets the beams. On
+            by default since it passed a rule written down first, on fresh seeds
+            (docs/experiments.md): paper-100 success 80.7 -> 85.3 %, paper-50 and paper-20 not
+            worse. The ``human`` profile turns it off.
         beam_min: returns a confirmed track needs for a beam update; with fewer it takes its
             detection as before.
         beam_gate_sigmas: a return belongs to the track it meets first within this many
@@ -115,7 +116,7 @@ class TrackerParams:
     max_coast_s: float = 2.0
     max_position_sigma_m: float = 0.05
     visibility_margin_m: float = 0.025
-    beam_update: bool = False
+    beam_update: bool = True
     beam_min: int = 3
     beam_gate_sigmas: float = 3.0
     beam_grazing_fraction: float = 0.95

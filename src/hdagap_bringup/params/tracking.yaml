@@ -32,7 +32,7 @@ tracking:
       max_coast_s: 2.0
       max_position_sigma_m: 0.05
       visibility_margin_m: 0.025
-      beam_update: false
+      beam_update: true
       beam_min: 3
       beam_gate_sigmas: 3.0
       beam_grazing_fraction: 0.95
