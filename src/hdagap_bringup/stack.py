@@ -140,8 +140,9 @@ def _human_profile() -> StackParams:
             initial_velocity_sigma_mps=1.0,
             max_position_sigma_m=0.5,
             visibility_margin_m=0.1,
-            # The beam update was screened at this scale only in its first, ungated version,
-            # and lost there (eth 7 episodes gained, 18 lost; docs/experiments.md).
+            # The beam update lost at this scale in its first, ungated version (eth seeds 0-9:
+            # 7 episodes gained, 18 lost) and gained nothing gated (8 gained, 10 lost);
+            # docs/experiments.md.
             beam_update=False,
         ),
         uncertainty=replace(
