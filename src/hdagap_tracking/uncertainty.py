@@ -19,10 +19,12 @@ the one of the sum. The robust safe distance is
 
     d_safe[j, i] = min(r_ins + sum_n sqrt(k_eps lambda_n), d_safe_max),
 
-used by the planner in place of ``r_ins``. The first step at which some track's uncapped value
-reaches the cap is where the prediction stops being useful: the planner replans after that
-many steps. A value of 0 (a track already too uncertain now) asks for a replan at once; the
-planner decides how to honour it.
+used by the planner in place of ``r_ins``. The cap may grow with the number of tracks the
+robot holds, which its sensor range makes a measure of how crowded its surroundings are
+(:func:`safe_distance_cap`; off unless ``crowd_step_m`` is set). The first step at which some
+track's uncapped value reaches the cap is where the prediction stops being useful: the planner
+replans after that many steps. A value of 0 (a track already too uncertain now) asks for a
+replan at once; the planner decides how to honour it.
 """
 
 from __future__ import annotations
@@ -53,6 +55,10 @@ class UncertaintyParams:
             mm/s of velocity uncertainty) stay below it over the 3 s horizon while a freshly
             confirmed track reaches it after about a second.
         process_noise_q_m2ps3: process noise of the prediction; it must match the tracker's.
+        crowd_free_tracks: number of tracks the robot can hold before the cap grows.
+        crowd_step_m: how much the cap grows for each track beyond ``crowd_free_tracks``
+            (0, the paper's, keeps it fixed).
+        crowd_max_m: the most the crowd adds to ``d_safe_max_m``.
     """
 
     horizon_steps: int = 30
@@ -61,6 +67,9 @@ class UncertaintyParams:
     r_ins_m: float = 0.06
     d_safe_max_m: float = 0.12
     process_noise_q_m2ps3: float = kalman.DEFAULT_PROCESS_NOISE_M2PS3
+    crowd_free_tracks: int = 2
+    crowd_step_m: float = 0.0
+    crowd_max_m: float = 0.03
 
     def __post_init__(self) -> None:
         require(
@@ -72,6 +81,9 @@ class UncertaintyParams:
             r_ins_m=NON_NEGATIVE,
             d_safe_max_m=at_least(self.r_ins_m, "r_ins_m"),
             process_noise_q_m2ps3=NON_NEGATIVE,
+            crowd_free_tracks=NON_NEGATIVE,
+            crowd_step_m=NON_NEGATIVE,
+            crowd_max_m=NON_NEGATIVE,
         )
 
 
@@ -82,6 +94,20 @@ def chi_square_bound(epsilon: float, dof: int = 2) -> float:
     Cached: ``scipy.stats`` takes longer than the whole safe-distance computation.
     """
     return float(chi2.ppf(1.0 - epsilon, dof))
+
+
+def safe_distance_cap(n_tracks: int, params: UncertaintyParams) -> float:
+    """Upper bound on the safe distance while the robot holds ``n_tracks`` tracks.
+
+    ``d_safe_max_m`` up to ``crowd_free_tracks`` tracks, then ``crowd_step_m`` more for each
+    further track, at most ``crowd_max_m`` more. The tracks a robot holds are the agents within
+    its sensor range plus those it coasts, so their number grows with the crowd's density
+    around it; a dense crowd leaves the robot less time to correct for a prediction gone
+    wrong, and detections of agents close together are likelier to be merged or mis-assigned,
+    errors the Kalman covariance does not describe.
+    """
+    extra = params.crowd_step_m * max(n_tracks - params.crowd_free_tracks, 0)
+    return params.d_safe_max_m + min(extra, params.crowd_max_m)
 
 
 def robust_safe_distances(
@@ -113,13 +139,14 @@ def robust_safe_distances(
     # A covariance that is not finite bounds nothing: such a track gets the upper bound, and
     # asks for a replan at once.
     uncapped = np.where(np.isfinite(spread), params.r_ins_m + spread, np.inf)
-    reached = np.any(uncapped >= params.d_safe_max_m, axis=0)
+    cap = safe_distance_cap(len(tracks), params)
+    reached = np.any(uncapped >= cap, axis=0)
     replan_step = int(np.argmax(reached)) if np.any(reached) else n_steps
     return SafeDistances(
         stamp_s=stamp_s,
         dt_s=params.dt_s,
         track_ids=tracks["id"].astype(np.uint32),
-        d_safe_m=np.minimum(uncapped, params.d_safe_max_m),
+        d_safe_m=np.minimum(uncapped, cap),
         replan_step=replan_step,
     )
 

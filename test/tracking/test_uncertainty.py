@@ -15,6 +15,7 @@ from hdagap_tracking.uncertainty import (
     UncertaintyParams,
     chi_square_bound,
     robust_safe_distances,
+    safe_distance_cap,
 )
 
 K_EPS = -2.0 * math.log(0.05)
@@ -249,6 +250,35 @@ def test_track_already_at_the_cap_asks_for_an_immediate_replan() -> None:
     np.testing.assert_array_equal(safe.d_safe_m[1], prm.d_safe_max_m)
 
 
+def test_cap_grows_with_the_tracks_held_beyond_the_free_ones_up_to_its_maximum() -> None:
+    prm = UncertaintyParams(crowd_free_tracks=2, crowd_step_m=0.015, crowd_max_m=0.03)
+    caps = [safe_distance_cap(n, prm) for n in range(7)]
+    np.testing.assert_allclose(caps, [0.12, 0.12, 0.12, 0.135, 0.15, 0.15, 0.15])
+    # Off by default (the paper's fixed cap), whatever the crowd.
+    assert safe_distance_cap(100, UncertaintyParams()) == UncertaintyParams().d_safe_max_m
+
+
+def test_crowded_tracks_share_the_larger_cap_and_replan_later() -> None:
+    crowd = UncertaintyParams(process_noise_q_m2ps3=0.0, crowd_step_m=0.015)
+    fixed = UncertaintyParams(process_noise_q_m2ps3=0.0)
+    # A fresh track (reaches 0.12 m at step 12, 0.15 m later) among well-tracked ones.
+    covs = [per_axis_cov((0.005, 0.005), (0.01, 0.01), (0.0, 0.0))]
+    covs += [per_axis_cov((0.002, 0.002), (0.001, 0.001), (0.0, 0.0))] * 4
+    few = robust_safe_distances(track_table(covs[:2]), crowd, 0.0)
+    many = robust_safe_distances(track_table(covs), crowd, 0.0)
+    # Two tracks are free: the fixed cap and its replan step.
+    alone = robust_safe_distances(track_table(covs[:2]), fixed, 0.0)
+    np.testing.assert_array_equal(few.d_safe_m, alone.d_safe_m)
+    assert few.replan_step == alone.replan_step == 12
+    # Five tracks: the cap is 0.15 m for every track, and the fresh one reaches it later.
+    assert many.d_safe_m.max() == pytest.approx(0.15)
+    assert np.all(many.d_safe_m <= 0.15 + 1e-12)
+    assert many.replan_step > few.replan_step
+    np.testing.assert_array_equal(many.d_safe_m[0, :12], few.d_safe_m[0, :12])
+    assert np.all(many.d_safe_m[0, 12:] > few.d_safe_m[0, 12:] - 1e-15)
+    assert many.d_safe_m[0, -1] > few.d_safe_m[0, -1]
+
+
 def test_output_carries_the_tracks_and_the_time() -> None:
     covs = tracker_covariances()[:4]
     tracks = track_table(covs, first_id=41)
@@ -284,6 +314,9 @@ def test_no_tracks_give_empty_safe_distances() -> None:
         ("r_ins_m", -0.01),
         ("d_safe_max_m", 0.059),
         ("process_noise_q_m2ps3", -1e-9),
+        ("crowd_free_tracks", -1),
+        ("crowd_step_m", -0.01),
+        ("crowd_max_m", -0.01),
     ],
 )
 def test_invalid_parameters_are_rejected(field: str, value: float) -> None:
