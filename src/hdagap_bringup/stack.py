@@ -150,6 +150,8 @@ def _human_profile() -> StackParams:
             r_ins_m=collision_m + 0.1,
             d_safe_max_m=1.0,
             process_noise_q_m2ps3=0.05,
+            # Not measured at this scale: the cap of 1.0 m stays fixed.
+            crowd_step_m=0.0,
         ),
         planner=replace(
             paper.planner,

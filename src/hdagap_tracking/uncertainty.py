@@ -21,10 +21,10 @@ the one of the sum. The robust safe distance is
 
 used by the planner in place of ``r_ins``. The cap may grow with the number of tracks the
 robot holds, which its sensor range makes a measure of how crowded its surroundings are
-(:func:`safe_distance_cap`; off unless ``crowd_step_m`` is set). The first step at which some
-track's uncapped value reaches the cap is where the prediction stops being useful: the planner
-replans after that many steps. A value of 0 (a track already too uncertain now) asks for a
-replan at once; the planner decides how to honour it.
+(:func:`safe_distance_cap`). The first step at which some track's uncapped value reaches the
+cap is where the prediction stops being useful: the planner replans after that many steps. A
+value of 0 (a track already too uncertain now) asks for a replan at once; the planner decides
+how to honour it.
 """
 
 from __future__ import annotations
@@ -55,9 +55,12 @@ class UncertaintyParams:
             mm/s of velocity uncertainty) stay below it over the 3 s horizon while a freshly
             confirmed track reaches it after about a second.
         process_noise_q_m2ps3: process noise of the prediction; it must match the tracker's.
-        crowd_free_tracks: number of tracks the robot can hold before the cap grows.
-        crowd_step_m: how much the cap grows for each track beyond ``crowd_free_tracks``
-            (0, the paper's, keeps it fixed).
+        crowd_free_tracks: number of tracks the robot can hold before the cap grows. With the
+            paper's 0.2 m sensor the robot holds at most 2 tracks on nine steps in ten among
+            20 agents, and 4 or more on about half among 100 (``scripts/track_counts.py``).
+        crowd_step_m: how much the cap grows for each track beyond ``crowd_free_tracks``; 0
+            (the paper's) keeps it fixed. 0.015 m took paper-100 from 82.0 % to 88.3 % success
+            on fresh seeds (docs/experiments.md).
         crowd_max_m: the most the crowd adds to ``d_safe_max_m``.
     """
 
@@ -68,7 +71,7 @@ class UncertaintyParams:
     d_safe_max_m: float = 0.12
     process_noise_q_m2ps3: float = kalman.DEFAULT_PROCESS_NOISE_M2PS3
     crowd_free_tracks: int = 2
-    crowd_step_m: float = 0.0
+    crowd_step_m: float = 0.015
     crowd_max_m: float = 0.03
 
     def __post_init__(self) -> None:

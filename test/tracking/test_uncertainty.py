@@ -147,7 +147,10 @@ def test_k_eps_of_the_paper() -> None:
 @pytest.mark.parametrize("epsilon", [0.05, 0.01])
 def test_closed_form_without_process_noise(epsilon: float) -> None:
     # q = 0, isotropic, uncorrelated: Sigma_pos(t) = (sp^2 + sv^2 t^2) I, bound 2 sqrt(k var).
-    prm = UncertaintyParams(epsilon=epsilon, process_noise_q_m2ps3=0.0, d_safe_max_m=0.12)
+    # The paper's fixed cap (no crowd term), so that the closed form holds for three tracks.
+    prm = UncertaintyParams(
+        epsilon=epsilon, process_noise_q_m2ps3=0.0, d_safe_max_m=0.12, crowd_step_m=0.0
+    )
     pos_sd = np.array([0.001, 0.004, 0.002])
     vel_sd = np.array([0.002, 0.0, 0.01])
     covs = [per_axis_cov((p, p), (v, v), (0.0, 0.0)) for p, v in zip(pos_sd, vel_sd, strict=True)]
@@ -197,12 +200,15 @@ def test_safe_distance_grows_within_bounds_on_tracker_covariances() -> None:
     prm = UncertaintyParams()
     safe = robust_safe_distances(track_table(covs), prm, 0.0)
     d = safe.d_safe_m
+    # Twelve tracks: the default crowd term raises the cap to its maximum.
+    cap = safe_distance_cap(len(covs), prm)
+    assert cap == pytest.approx(prm.d_safe_max_m + prm.crowd_max_m)
     assert np.all(np.diff(d, axis=1) >= -1e-15)
     assert np.all(d >= prm.r_ins_m)
-    assert np.all(d <= prm.d_safe_max_m)
+    assert np.all(d <= cap)
     # Both ends of the range occur: converged tracks stay below the cap, fresh ones reach it.
-    assert np.any(d[:, -1] < prm.d_safe_max_m)
-    assert np.any(d[:, -1] == prm.d_safe_max_m)
+    assert np.any(d[:, -1] < cap)
+    assert np.any(d[:, -1] == cap)
     # More process noise never shrinks it; at step 0 it changes nothing.
     noisier = robust_safe_distances(
         track_table(covs), UncertaintyParams(process_noise_q_m2ps3=1e-4), 0.0
@@ -218,7 +224,8 @@ def expected_cap_step(pos_sd: float, vel_sd: float, prm: UncertaintyParams) -> f
 
 
 def test_replan_step_is_the_first_step_some_track_reaches_the_cap() -> None:
-    prm = UncertaintyParams(process_noise_q_m2ps3=0.0)
+    # The paper's fixed cap: the same for the three tracks and for fewer.
+    prm = UncertaintyParams(process_noise_q_m2ps3=0.0, crowd_step_m=0.0)
     sds = [(0.005, 0.01), (0.003, 0.006), (0.002, 0.002)]
     real_steps = [expected_cap_step(p, v, prm) for p, v in sds]
     # 11.2, 19.7 and never within 30 steps: none near a step boundary.
@@ -237,7 +244,7 @@ def test_replan_step_is_the_first_step_some_track_reaches_the_cap() -> None:
     assert robust_safe_distances(track_table(covs[1:]), prm, 0.0).replan_step == 20
     # Never reached within the horizon: replan after all of it.
     assert robust_safe_distances(track_table(covs[2:]), prm, 0.0).replan_step == 30
-    short = UncertaintyParams(horizon_steps=10, process_noise_q_m2ps3=0.0)
+    short = UncertaintyParams(horizon_steps=10, process_noise_q_m2ps3=0.0, crowd_step_m=0.0)
     assert robust_safe_distances(track_table(covs), short, 0.0).replan_step == 10
 
 
@@ -254,13 +261,14 @@ def test_cap_grows_with_the_tracks_held_beyond_the_free_ones_up_to_its_maximum()
     prm = UncertaintyParams(crowd_free_tracks=2, crowd_step_m=0.015, crowd_max_m=0.03)
     caps = [safe_distance_cap(n, prm) for n in range(7)]
     np.testing.assert_allclose(caps, [0.12, 0.12, 0.12, 0.135, 0.15, 0.15, 0.15])
-    # Off by default (the paper's fixed cap), whatever the crowd.
-    assert safe_distance_cap(100, UncertaintyParams()) == UncertaintyParams().d_safe_max_m
+    # The default is this; crowd_step_m 0 is the paper's fixed cap, whatever the crowd.
+    assert [safe_distance_cap(n, UncertaintyParams()) for n in range(7)] == caps
+    assert safe_distance_cap(100, UncertaintyParams(crowd_step_m=0.0)) == 0.12
 
 
 def test_crowded_tracks_share_the_larger_cap_and_replan_later() -> None:
     crowd = UncertaintyParams(process_noise_q_m2ps3=0.0, crowd_step_m=0.015)
-    fixed = UncertaintyParams(process_noise_q_m2ps3=0.0)
+    fixed = UncertaintyParams(process_noise_q_m2ps3=0.0, crowd_step_m=0.0)
     # A fresh track (reaches 0.12 m at step 12, 0.15 m later) among well-tracked ones.
     covs = [per_axis_cov((0.005, 0.005), (0.01, 0.01), (0.0, 0.0))]
     covs += [per_axis_cov((0.002, 0.002), (0.001, 0.001), (0.0, 0.0))] * 4
@@ -332,6 +340,7 @@ def test_non_finite_covariance_gets_the_upper_bound_and_a_replan() -> None:
     covs[2, 2, 2] = np.inf
     safe = robust_safe_distances(track_table(covs), params, 0.0)
     assert np.isfinite(safe.d_safe_m).all()
-    np.testing.assert_array_equal(safe.d_safe_m[1:], params.d_safe_max_m)
+    cap = safe_distance_cap(3, params)
+    np.testing.assert_array_equal(safe.d_safe_m[1:], cap)
     assert safe.d_safe_m[0, 0] < params.d_safe_max_m
     assert safe.replan_step == 0

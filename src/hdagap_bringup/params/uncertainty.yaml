@@ -12,7 +12,7 @@ uncertainty:
       d_safe_max_m: 0.12
       process_noise_q_m2ps3: 1.0e-05
       crowd_free_tracks: 2
-      crowd_step_m: 0.0
+      crowd_step_m: 0.015
       crowd_max_m: 0.03
     stats_file: ''
     scheduling: idle
