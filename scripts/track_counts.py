@@ -16,7 +16,6 @@ import argparse
 
 import numpy as np
 
-from hdagap_bringup.bench import default_params
 from hdagap_bringup.episode import episode_seed
 from hdagap_bringup.stack import NavigationStack, StackParams
 from hdagap_sim.scenarios import SCENARIOS
@@ -28,8 +27,7 @@ RADII_M = (0.1, 0.15, 0.2)
 def counts(scenario_name: str, episodes: int, seed: int, max_steps: int) -> np.ndarray:
     """(steps, 1 + len(RADII_M)): tracks held, and those within each radius of the robot."""
     scenario = SCENARIOS[scenario_name].with_overrides(max_steps=max_steps)
-    params = default_params(scenario, "full")
-    assert isinstance(params, StackParams)
+    params = StackParams.for_scenario(scenario, "full")
     rows = []
     for index in range(episodes):
         world = CrowdWorld(scenario, episode_seed(seed, index))
