@@ -31,7 +31,8 @@ agent within ``anticipation_s`` (:func:`path_clearance`; after its last waypoint
 still, as the robot would). The escape candidates then follow the robot's dynamics more
 closely: after the turn the speed ramps up at the acceleration limit instead of jumping to full
 speed, and braking to rest where it is (waiting for the agents to pass) is a candidate too,
-preferred over any heading 90 degrees or more off the plan's direction; so is backing away along
+preferred over any heading 90 degrees or more off the plan's direction (``brake_candidate``
+scores it without anticipation too); so is backing away along
 the heading (braking, then reversing at the robot's reverse speed limit) for a robot that can
 reverse (``v_min_mps < 0``), ranked just after braking. The previous heading is kept only
 between two steps that both chose a heading. With ``anticipation_path`` ``"rollout"`` the
@@ -87,6 +88,9 @@ class EscapeParams:
         clearance_growth_mps: with anticipation, a predicted distance ``t`` seconds ahead
             counts as this much per second less (for the plan check and every candidate): a
             constant-velocity prediction's error grows with its horizon.
+        brake_candidate: score braking to rest beside the headings on every escape, ranked as
+            with anticipation (which always scores it): an agent crossing ahead passes a robot
+            that waits, where every full-speed heading may meet another agent of a pincer.
     """
 
     enabled: bool = True
@@ -98,6 +102,7 @@ class EscapeParams:
     anticipation_s: float = 0.0
     anticipation_path: str = "rollout"
     clearance_growth_mps: float = 0.0
+    brake_candidate: bool = False
 
     def __post_init__(self) -> None:
         require(
@@ -316,7 +321,8 @@ def escape_velocity(
         params: escape parameters.
         v_max_mps: robot speed limit, m/s.
         turn_rate_radps: yaw-rate limit, rad/s (``inf`` for a holonomic robot).
-        accel_mps2: acceleration limit, m/s^2; used with ``params.anticipates`` only.
+        accel_mps2: acceleration limit, m/s^2; the headings' ramp with ``params.anticipates``,
+            and braking with it or ``params.brake_candidate``.
         v_min_mps: minimum forward speed, m/s; below zero (and with ``params.anticipates``)
             backing away is a candidate.
         previous_heading_rad: the heading chosen at the previous step of this escape, if any
@@ -327,8 +333,9 @@ def escape_velocity(
             instead of the turn-then-drive model of :func:`predicted_clearance`.
 
     Returns:
-        Full speed along the best heading; with ``params.anticipates`` also zero when braking
-        to rest is best, or backing away at ``-v_min_mps`` (``reverse``).
+        Full speed along the best heading; with ``params.anticipates`` or
+        ``params.brake_candidate`` also zero when braking to rest is best; with
+        ``params.anticipates`` also backing away at ``-v_min_mps`` (``reverse``).
     """
     anticipates = params.anticipates
     growth = params.clearance_growth_mps if anticipates else 0.0
@@ -356,7 +363,7 @@ def escape_velocity(
     off = np.abs(np.angle(np.exp(1j * (headings - preferred))))
     velocities = v_max_mps * np.column_stack([np.cos(headings), np.sin(headings)])
     first_heading = 0
-    if anticipates and math.isfinite(accel_mps2):
+    if (anticipates or params.brake_candidate) and math.isfinite(accel_mps2):
         stop = braking_clearance(
             state,
             agents_xy,
@@ -371,7 +378,7 @@ def escape_velocity(
         off = np.insert(off, 0, STOP_OFFSET_RAD)
         velocities = np.vstack([np.zeros(2), velocities])
         first_heading = 1
-        if v_min_mps < 0:
+        if anticipates and v_min_mps < 0:
             back = reversing_clearance(
                 state,
                 agents_xy,

@@ -152,10 +152,44 @@ def _closed_loop_min_distance(
     return closest
 
 
-def _pincer_min_distance(escape: bool) -> float:
+def test_braking_is_an_escape_at_paper_scale_with_the_brake_candidate() -> None:
+    # Eight agents on a ring 0.12 m around a robot driving north at full speed, each walking
+    # along the ring's tangent at 0.02 m/s, so each moves away from where the robot is now.
+    # Every full-speed heading runs between two of them within 8 s (the best passes at 0.098 m,
+    # short of clear_m 0.1 m); waiting where it is keeps 0.118 m.
+    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.02)
+    angles = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+    agents_xy = 0.12 * np.column_stack([np.cos(angles), np.sin(angles)])
+    agents_vel = 0.02 * np.column_stack([-np.sin(angles), np.cos(angles)])
+    limits = UNICYCLE.limits
+
+    def escape(params: EscapeParams) -> tuple[np.ndarray, float]:
+        v, clearance, reverse = escape_velocity(
+            state,
+            agents_xy,
+            agents_vel,
+            np.array([0.0, 1.0]),
+            params,
+            v_max_mps=limits.v_max_mps,
+            turn_rate_radps=limits.yaw_rate_max_radps,
+            accel_mps2=limits.accel_max_mps2,
+        )
+        assert not reverse
+        return v, clearance
+
+    v_heading, clearance_heading = escape(EscapeParams())
+    assert float(np.hypot(*v_heading)) == pytest.approx(limits.v_max_mps)
+    assert clearance_heading < EscapeParams().clear_m
+    v_brake, clearance_brake = escape(replace(EscapeParams(), brake_candidate=True))
+    assert v_brake == pytest.approx([0.0, 0.0])
+    assert clearance_brake > EscapeParams().clear_m + 0.015
+
+
+def _pincer_min_distance(escape: bool, brake_candidate: bool = False) -> float:
     """A robot at rest facing +y, with agents closing head-on from ahead and behind, and a plan
     straight ahead. Returns the smallest true distance over 6 s (tracks are exact here)."""
-    ssa = replace(SSAParams(), escape=replace(EscapeParams(), enabled=escape))
+    escape_params = replace(EscapeParams(), enabled=escape, brake_candidate=brake_candidate)
+    ssa = replace(SSAParams(), escape=escape_params)
     controller = SafetyController(UNICYCLE, ssa_params=ssa, goal_xy=(0.0, 1.0))
     plan = Plan(0.0, DT_S, np.column_stack([np.zeros(61), 0.019 * DT_S * np.arange(61)]))
     state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
@@ -170,6 +204,8 @@ def test_controller_escapes_a_pincer_that_the_ssa_alone_waits_in() -> None:
     collision_distance_m = 0.05
     assert _pincer_min_distance(escape=False) < collision_distance_m
     assert _pincer_min_distance(escape=True) > collision_distance_m
+    # Waiting is scored too, and loses: both agents close in on where the robot stands.
+    assert _pincer_min_distance(escape=True, brake_candidate=True) > collision_distance_m
 
 
 def test_escape_ignores_tracks_that_are_not_finite() -> None:

@@ -28,6 +28,7 @@ safety:
         anticipation_s: 0.0
         anticipation_path: rollout
         clearance_growth_mps: 0.0
+        brake_candidate: false
     staleness:
       plan_timeout_s: 1.0
       odom_timeout_s: 0.5
