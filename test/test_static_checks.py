@@ -1,6 +1,6 @@
 """The source passes the project's static checks: mypy on the typed packages (``py.typed``
-promises their hints to users) and ruff's lint rules on packages and tests, both configured in
-``pyproject.toml``."""
+promises their hints to users), and ruff's lint rules and formatting on packages, tests and
+scripts, all configured in ``pyproject.toml``."""
 
 from __future__ import annotations
 
@@ -22,7 +22,18 @@ def test_mypy_finds_no_type_error_in_the_packages() -> None:
 
 def test_ruff_finds_no_lint_error() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "ruff", "check", "--no-cache", "src", "test"],
+        [sys.executable, "-m", "ruff", "check", "--no-cache", "src", "test", "scripts"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_ruff_format_would_change_no_file() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "ruff", "format", "--check", "--no-cache", "src", "test", "scripts"],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -150,7 +150,6 @@ class Scenario(GoalBox):
             goal_box_y_m=INCREASING_PAIR,
         )
 
-
     @property
     def robot_limits(self) -> RobotLimits:
         return RobotLimits(

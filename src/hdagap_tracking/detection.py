@@ -508,9 +508,7 @@ def _best_linearised_split(
     return k[best], guess + step[np.concatenate([best, len(k) + best])]
 
 
-def _linearised_solution(
-    moments: ComplexArray, count: IntArray
-) -> tuple[ComplexArray, FloatArray]:
+def _linearised_solution(moments: ComplexArray, count: IntArray) -> tuple[ComplexArray, FloatArray]:
     """Step ``A^-1 b`` and least cost ``sum e^2 - b^T A^-1 b`` of linearised fits.
 
     Args:

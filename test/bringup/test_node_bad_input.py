@@ -47,8 +47,15 @@ def _capture(node: Any, name: str) -> list[Any]:
 
 def _scan_msg(t: float, **changes: Any) -> LaserScan:
     scan = cast_scan(
-        (0.0, 0.0), 0.0, np.array([[0.1, 0.05]]), 0.05, n_beams=360, range_max_m=0.2,
-        noise_sigma_m=0.0, rng=np.random.default_rng(0), stamp_s=t,
+        (0.0, 0.0),
+        0.0,
+        np.array([[0.1, 0.05]]),
+        0.05,
+        n_beams=360,
+        range_max_m=0.2,
+        noise_sigma_m=0.0,
+        rng=np.random.default_rng(0),
+        stamp_s=t,
     )
     fields = {**scan.__dict__, **changes}
     return codecs.encode_scan(LaserScanData(**fields))

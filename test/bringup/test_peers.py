@@ -20,9 +20,7 @@ from hdagap_sim.world import CrowdWorld
 DT_S = 0.1
 
 
-def _head_on(
-    mode: str, robot_model: str, lateral_offset_m: float
-) -> tuple[CrowdWorld, PeerStack]:
+def _head_on(mode: str, robot_model: str, lateral_offset_m: float) -> tuple[CrowdWorld, PeerStack]:
     """The robot drives north to the goal; one agent comes south along its line."""
     scenario = get_scenario(
         "paper-20", n_agents=0, start_xy_m=(0.35, 0.1), max_steps=1000, robot_model=robot_model

@@ -32,8 +32,16 @@ Row = tuple[str, str, str]
 
 def _scan(t: float, *, n_beams: int = 360, fov_rad: float = 2 * math.pi) -> LaserScanData:
     return cast_scan(
-        (0.0, 0.0), 0.0, AGENT, 0.05, n_beams=n_beams, range_max_m=0.2, fov_rad=fov_rad,
-        noise_sigma_m=0.0, rng=np.random.default_rng(0), stamp_s=t,
+        (0.0, 0.0),
+        0.0,
+        AGENT,
+        0.05,
+        n_beams=n_beams,
+        range_max_m=0.2,
+        fov_rad=fov_rad,
+        noise_sigma_m=0.0,
+        rng=np.random.default_rng(0),
+        stamp_s=t,
     )
 
 

@@ -22,9 +22,7 @@ LIMITS = RobotLimits(v_max_mps=0.02, accel_max_mps2=0.1, yaw_rate_max_radps=2.0)
 DT = 0.1
 TOL = 1e-9
 
-coordinate = st.one_of(
-    st.floats(-0.3, 0.3), st.sampled_from([0.0, math.nan, math.inf, -math.inf])
-)
+coordinate = st.one_of(st.floats(-0.3, 0.3), st.sampled_from([0.0, math.nan, math.inf, -math.inf]))
 
 
 @settings(max_examples=100, deadline=None)

@@ -72,7 +72,10 @@ def test_bad_ranges_are_counted_and_the_agent_still_tracked(lidar: SimulatedLida
     assert len(tracks) == 1
     assert np.hypot(tracks["x"][0] - 0.1, tracks["y"][0] - 0.05) < 0.005
     assert core.last_causes == (
-        "nan_range", "negative_range", "beyond_range_max", "unexpected_frame"
+        "nan_range",
+        "negative_range",
+        "beyond_range_max",
+        "unexpected_frame",
     )
 
 
