@@ -14,6 +14,7 @@ from hdagap_msgs_py.kinematics import UnicycleModel
 from hdagap_msgs_py.types import Plan, RobotState, empty_tracks
 from hdagap_safety.controller import SafetyController
 from hdagap_safety.escape import (
+    Escape,
     EscapeParams,
     braking_clearance,
     escape_velocity,
@@ -152,6 +153,27 @@ def _closed_loop_min_distance(
     return closest
 
 
+def _escape_north(
+    state: RobotState,
+    agents_xy: np.ndarray,
+    agents_vel: np.ndarray,
+    params: EscapeParams,
+    model: UnicycleModel,
+) -> Escape:
+    """:func:`escape_velocity` with north preferred, at ``model``'s limits."""
+    limits = model.limits
+    return escape_velocity(
+        state,
+        agents_xy,
+        agents_vel,
+        np.array([0.0, 1.0]),
+        params,
+        v_max_mps=limits.v_max_mps,
+        turn_rate_radps=limits.yaw_rate_max_radps,
+        accel_mps2=limits.accel_max_mps2,
+    )
+
+
 def test_braking_is_an_escape_at_paper_scale_with_the_brake_candidate() -> None:
     # Eight agents on a ring 0.12 m around a robot driving north at full speed, each walking
     # along the ring's tangent at 0.02 m/s, so each moves away from where the robot is now.
@@ -161,28 +183,13 @@ def test_braking_is_an_escape_at_paper_scale_with_the_brake_candidate() -> None:
     angles = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
     agents_xy = 0.12 * np.column_stack([np.cos(angles), np.sin(angles)])
     agents_vel = 0.02 * np.column_stack([-np.sin(angles), np.cos(angles)])
-    limits = UNICYCLE.limits
-
-    def escape(params: EscapeParams) -> tuple[np.ndarray, float]:
-        v, clearance, reverse = escape_velocity(
-            state,
-            agents_xy,
-            agents_vel,
-            np.array([0.0, 1.0]),
-            params,
-            v_max_mps=limits.v_max_mps,
-            turn_rate_radps=limits.yaw_rate_max_radps,
-            accel_mps2=limits.accel_max_mps2,
-        )
-        assert not reverse
-        return v, clearance
-
-    v_heading, clearance_heading = escape(EscapeParams())
-    assert float(np.hypot(*v_heading)) == pytest.approx(limits.v_max_mps)
-    assert clearance_heading < EscapeParams().clear_m
-    v_brake, clearance_brake = escape(replace(EscapeParams(), brake_candidate=True))
-    assert v_brake == pytest.approx([0.0, 0.0])
-    assert clearance_brake > EscapeParams().clear_m + 0.015
+    heading = _escape_north(state, agents_xy, agents_vel, EscapeParams(), UNICYCLE)
+    assert float(np.hypot(*heading.velocity)) == pytest.approx(UNICYCLE.limits.v_max_mps)
+    assert heading.clearance_m < EscapeParams().clear_m
+    params = replace(EscapeParams(), brake_candidate=True)
+    brake = _escape_north(state, agents_xy, agents_vel, params, UNICYCLE)
+    assert brake.velocity == pytest.approx([0.0, 0.0]) and not brake.reverse
+    assert brake.clearance_m > EscapeParams().clear_m + 0.015
 
 
 def _pincer_min_distance(escape: bool, brake_candidate: bool = False) -> float:
@@ -296,31 +303,15 @@ def test_braking_is_the_escape_when_people_cross_just_ahead() -> None:
     agents_xy = np.column_stack([xs + 4.0, np.full(len(xs), 1.3)])
     agents_vel = np.tile([-1.5, 0.0], (len(xs), 1))
     params = replace(EscapeParams(), clear_m=0.7, anticipation_s=2.0, horizon_s=3.0)
-    limits = HUMAN_ROBOT.limits
-    v, clearance, _ = escape_velocity(
-        state,
-        agents_xy,
-        agents_vel,
-        np.array([0.0, 1.0]),
-        params,
-        v_max_mps=limits.v_max_mps,
-        turn_rate_radps=limits.yaw_rate_max_radps,
-        accel_mps2=limits.accel_max_mps2,
-    )
+    v, clearance, _ = _escape_north(state, agents_xy, agents_vel, params, HUMAN_ROBOT)
     assert v == pytest.approx([0.0, 0.0])
     assert clearance >= 0.7
-    # Without anticipation there is no braking candidate: it keeps driving somewhere.
-    v_old, _, _ = escape_velocity(
-        state,
-        agents_xy,
-        agents_vel,
-        np.array([0.0, 1.0]),
-        replace(params, anticipation_s=0.0),
-        v_max_mps=limits.v_max_mps,
-        turn_rate_radps=limits.yaw_rate_max_radps,
-        accel_mps2=limits.accel_max_mps2,
+    # Without anticipation (and without brake_candidate) there is no braking candidate: it keeps
+    # driving somewhere.
+    v_old, _, _ = _escape_north(
+        state, agents_xy, agents_vel, replace(params, anticipation_s=0.0), HUMAN_ROBOT
     )
-    assert float(np.hypot(*v_old)) == pytest.approx(limits.v_max_mps)
+    assert float(np.hypot(*v_old)) == pytest.approx(HUMAN_ROBOT.limits.v_max_mps)
 
 
 def _human_scene_min_distance(
