@@ -90,7 +90,9 @@ class EscapeParams:
             constant-velocity prediction's error grows with its horizon.
         brake_candidate: score braking to rest beside the headings on every escape, ranked as
             with anticipation (which always scores it): an agent crossing ahead passes a robot
-            that waits, where every full-speed heading may meet another agent of a pincer.
+            that waits, where every full-speed heading may meet another agent of a pincer. Off
+            in the paper's profile: on paper-100 seeds 17-19 it changed 10 of 300 episodes,
+            5 each way (docs/experiments.md).
     """
 
     enabled: bool = True
