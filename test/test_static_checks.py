@@ -20,23 +20,21 @@ def test_mypy_finds_no_type_error_in_the_packages() -> None:
     assert status == 0, stdout + stderr
 
 
-def test_ruff_finds_no_lint_error() -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "ruff", "check", "--no-cache", "src", "test", "scripts"],
+def _ruff(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "ruff", *args, "--no-cache", "src", "test", "scripts"],
         cwd=ROOT,
         capture_output=True,
         text=True,
         check=False,
     )
+
+
+def test_ruff_finds_no_lint_error() -> None:
+    result = _ruff("check")
     assert result.returncode == 0, result.stdout + result.stderr
 
 
 def test_ruff_format_would_change_no_file() -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "ruff", "format", "--check", "--no-cache", "src", "test", "scripts"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+    result = _ruff("format", "--check")
     assert result.returncode == 0, result.stdout + result.stderr
