@@ -21,7 +21,10 @@ the one of the sum. The robust safe distance is
 
 used by the planner in place of ``r_ins``. The cap may grow with the number of tracks the
 robot holds, which its sensor range makes a measure of how crowded its surroundings are
-(:func:`safe_distance_cap`). The first step at which some track's uncapped value reaches the
+(:func:`safe_distance_cap`). The covariance of a track in contact with another (their discs
+touch, so the scan may show the two as one blob) can be widened before the prediction
+(:func:`contact_tracks`, ``contact_inflation``): such tracks are off by several times what their
+covariance says. The first step at which some track's uncapped value reaches the
 cap is where the prediction stops being useful: the planner replans after that many steps. A
 value of 0 (a track already too uncertain now) asks for a replan at once; the planner decides
 how to honour it.
@@ -33,6 +36,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import numpy.typing as npt
 from scipy.stats import chi2
 
 from hdagap_msgs_py.types import SafeDistances
@@ -62,6 +66,11 @@ class UncertaintyParams:
             (the paper's) keeps it fixed. 0.015 m took paper-100 from 82.0 % to 88.3 % success
             on fresh seeds (docs/experiments.md).
         crowd_max_m: the most the crowd adds to ``d_safe_max_m``.
+        contact_inflation: factor on the covariance of a track whose disc touches another
+            track's (:func:`contact_tracks`) before it is predicted; 1 (the paper's) leaves every
+            covariance as the tracker made it. On paper-100 such tracks have a position NEES
+            90th percentile of 22 against the 4.6 of a consistent filter, isolated ones 6.7
+            (``scripts/track_nees.py``).
     """
 
     horizon_steps: int = 30
@@ -73,6 +82,7 @@ class UncertaintyParams:
     crowd_free_tracks: int = 2
     crowd_step_m: float = 0.015
     crowd_max_m: float = 0.03
+    contact_inflation: float = 1.0
 
     def __post_init__(self) -> None:
         require(
@@ -87,6 +97,7 @@ class UncertaintyParams:
             crowd_free_tracks=NON_NEGATIVE,
             crowd_step_m=NON_NEGATIVE,
             crowd_max_m=NON_NEGATIVE,
+            contact_inflation=at_least(1.0),
         )
 
 
@@ -113,6 +124,26 @@ def safe_distance_cap(n_tracks: int, params: UncertaintyParams) -> float:
     return params.d_safe_max_m + min(extra, params.crowd_max_m)
 
 
+def contact_tracks(tracks: np.ndarray) -> npt.NDArray[np.bool_]:
+    """Which tracks touch another: centres closer than the sum of the two radii.
+
+    Two agents that close stand in one blob of the scan, or one hides part of the other, and
+    a detection of either may be pulled toward the other: errors the Kalman covariance does not
+    contain. A track whose position is not finite touches nothing.
+    """
+    n = len(tracks)
+    if n < 2:
+        return np.zeros(n, dtype=bool)
+    gap = np.hypot(
+        tracks["x"][:, None] - tracks["x"][None], tracks["y"][:, None] - tracks["y"][None]
+    )
+    reach = tracks["radius"][:, None] + tracks["radius"][None]
+    with np.errstate(invalid="ignore"):
+        touching = gap < reach
+    np.fill_diagonal(touching, False)
+    return np.asarray(touching.any(axis=1))
+
+
 def robust_safe_distances(
     tracks: np.ndarray, params: UncertaintyParams, stamp_s: float
 ) -> SafeDistances:
@@ -132,10 +163,14 @@ def robust_safe_distances(
         return SafeDistances.empty(stamp_s, params.dt_s, n_steps)
     t = params.dt_s * np.arange(n_steps + 1, dtype=float)
     f = kalman.transition_matrix(t)
+    cov = tracks["cov"]
+    if params.contact_inflation != 1.0:
+        scale = np.where(contact_tracks(tracks), params.contact_inflation, 1.0)
+        cov = cov * scale[:, None, None]
     # (tracks, steps, 4, 4): Sigma_i = F(t_i) Sigma_0 F(t_i)^T + Q(t_i).
     with np.errstate(invalid="ignore"):
         sigma = (
-            f[None] @ tracks["cov"][:, None] @ np.swapaxes(f, -1, -2)[None]
+            f[None] @ cov[:, None] @ np.swapaxes(f, -1, -2)[None]
             + kalman.process_noise(t, params.process_noise_q_m2ps3)[None]
         )
         spread = position_bound_m(sigma[..., :2, :2], chi_square_bound(params.epsilon))
