@@ -14,6 +14,7 @@ from hdagap_tracking.tracker import MultiTargetTracker
 from hdagap_tracking.uncertainty import (
     UncertaintyParams,
     chi_square_bound,
+    contact_tracks,
     robust_safe_distances,
     safe_distance_cap,
 )
@@ -287,6 +288,43 @@ def test_crowded_tracks_share_the_larger_cap_and_replan_later() -> None:
     assert many.d_safe_m[0, -1] > few.d_safe_m[0, -1]
 
 
+def test_contact_tracks_are_those_whose_discs_touch() -> None:
+    tracks = track_table(np.repeat(np.eye(4)[None] * 1e-6, 6, axis=0))
+    # 0 and 1 overlap (0.08 m < 0.05 + 0.05); 2 is exactly two radii from 1: touching needs less;
+    # 3 is small and near 4, which is large; 5 is not finite and touches nothing.
+    tracks["x"] = [0.0, 0.08, 0.08, 0.5, 0.62, np.nan]
+    tracks["y"] = [0.0, 0.0, 0.1, 0.0, 0.0, 0.1]
+    tracks["radius"] = [0.05, 0.05, 0.05, 0.02, 0.11, 0.05]
+    assert contact_tracks(tracks).tolist() == [True, True, False, True, True, False]
+    assert contact_tracks(tracks[:1]).tolist() == [False]
+    assert contact_tracks(tracks[:0]).tolist() == []
+
+
+def test_contact_inflation_widens_only_the_touching_tracks() -> None:
+    cov = per_axis_cov((0.002, 0.002), (0.003, 0.003), (0.3, 0.3))
+    tracks = track_table([cov] * 3)
+    tracks["x"] = [0.0, 0.07, 0.4]  # 0 and 1 touch, 2 stands alone
+    plain = robust_safe_distances(tracks, UncertaintyParams(), 0.0)
+    widened = robust_safe_distances(tracks, UncertaintyParams(contact_inflation=4.0), 0.0)
+    # The lone track is as before; a touching one is what a covariance four times as large
+    # gives (up to the same cap), i.e. its uncapped spread doubles.
+    np.testing.assert_array_equal(widened.d_safe_m[2], plain.d_safe_m[2])
+    wide = track_table([4.0 * cov])
+    wide["x"] = 5.0
+    expected = robust_safe_distances(
+        wide, UncertaintyParams(crowd_free_tracks=0, crowd_step_m=0.0, d_safe_max_m=0.135), 0.0
+    )
+    np.testing.assert_allclose(widened.d_safe_m[0], expected.d_safe_m[0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(widened.d_safe_m[1], expected.d_safe_m[0], rtol=0, atol=1e-15)
+    spread_plain = plain.d_safe_m[0, 0] - UncertaintyParams().r_ins_m
+    spread_wide = widened.d_safe_m[0, 0] - UncertaintyParams().r_ins_m
+    assert spread_wide == pytest.approx(2.0 * spread_plain)
+    # Reaching the cap sooner, the touching tracks ask for an earlier replan.
+    assert widened.replan_step < plain.replan_step
+    # A factor of 1 is the paper's: every covariance as the tracker made it.
+    assert UncertaintyParams().contact_inflation == 1.0
+
+
 def test_output_carries_the_tracks_and_the_time() -> None:
     covs = tracker_covariances()[:4]
     tracks = track_table(covs, first_id=41)
@@ -325,6 +363,7 @@ def test_no_tracks_give_empty_safe_distances() -> None:
         ("crowd_free_tracks", -1),
         ("crowd_step_m", -0.01),
         ("crowd_max_m", -0.01),
+        ("contact_inflation", 0.5),
     ],
 )
 def test_invalid_parameters_are_rejected(field: str, value: float) -> None:

@@ -14,6 +14,7 @@ uncertainty:
       crowd_free_tracks: 2
       crowd_step_m: 0.015
       crowd_max_m: 0.03
+      contact_inflation: 1.0
     stats_file: ''
     scheduling: idle
     cpu_affinity: planning
