@@ -436,7 +436,9 @@ def test_killed_child_stops_the_robot_and_ends_the_run_naming_it(
     out.start()
     err.start()
     try:
-        assert fixture_node.spin_until(lambda: len(clock_ns) > 5, 120.0), "the simulation never ran"
+        ran = fixture_node.spin_until(lambda: len(clock_ns) > 5, 120.0)
+        # Once, in CI, no /clock came within 120 s; the graph's own output says why next time.
+        assert ran, f"the simulation never ran ({len(clock_ns)} /clock seen):\n{out.text}{err.text}"
         children = children_of(process.pid)
         target = [pid for pid, cmd in children.items() if module in cmd]
         assert len(children) == 6 and len(target) == 1, children
