@@ -39,19 +39,23 @@ def samples(scenario_name: str, episodes: int, seed: int, max_steps: int) -> np.
         world = CrowdWorld(scenario, episode_seed(seed, index))
         stack = NavigationStack(params, scenario.make_robot_model(), world.goal_xy_m, scenario.dt_s)
         while world.outcome == "running":
-            world.step(stack.step(world.scan(), world.odometry()))
-            tracks = stack.tracks
-            if len(tracks) == 0 or len(world.agent_ids) == 0:
+            command = stack.step(world.scan(), world.odometry())
+            # The tracks are estimates at the scan's time: compare them with the world then,
+            # before it steps on.
+            tracks, robot_xy = stack.tracks, world.robot.position
+            agents_xy, agents_vel = world.agent_xy_m.copy(), world.agent_vel_mps.copy()
+            world.step(command)
+            if len(tracks) == 0 or len(agents_xy) == 0:
                 continue
             xy = np.column_stack([tracks["x"], tracks["y"]])
             vel = np.column_stack([tracks["vx"], tracks["vy"]])
-            in_range = np.hypot(*(xy - world.robot.position).T) < scenario.sensor_range_m
-            match = np.linalg.norm(xy[:, None] - world.agent_xy_m[None], axis=-1).argmin(axis=1)
-            agents = world.agent_xy_m[match]
-            e_pos, e_vel = xy - agents, vel - world.agent_vel_mps[match]
+            in_range = np.hypot(*(xy - robot_xy).T) < scenario.sensor_range_m
+            match = np.linalg.norm(xy[:, None] - agents_xy[None], axis=-1).argmin(axis=1)
+            agents = agents_xy[match]
+            e_pos, e_vel = xy - agents, vel - agents_vel[match]
             track_gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
             np.fill_diagonal(track_gap, np.inf)
-            agent_gap = np.linalg.norm(agents[:, None] - world.agent_xy_m[None], axis=-1)
+            agent_gap = np.linalg.norm(agents[:, None] - agents_xy[None], axis=-1)
             agent_gap[np.arange(len(match)), match] = np.inf
             cov = tracks["cov"]
             pos_nees = np.einsum(
