@@ -69,7 +69,7 @@ class UncertaintyParams:
         contact_inflation: factor on the covariance of a track whose disc touches another
             track's (:func:`contact_tracks`) before it is predicted; 1 (the paper's) leaves every
             covariance as the tracker made it. On paper-100 such tracks have a position NEES
-            90th percentile of 22 against the 4.6 of a consistent filter, isolated ones 6.7
+            90th percentile of 17 against the 4.6 of a consistent filter, lone ones 2.4
             (``scripts/track_nees.py``).
     """
 
