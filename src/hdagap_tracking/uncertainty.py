@@ -23,7 +23,7 @@ used by the planner in place of ``r_ins``. The cap may grow with the number of t
 robot holds, which its sensor range makes a measure of how crowded its surroundings are
 (:func:`safe_distance_cap`). The covariance of a track in contact with another (their discs
 touch, so the scan may show the two as one blob) can be widened before the prediction
-(:func:`contact_tracks`, ``contact_inflation``): such tracks are off by several times what their
+(:func:`contact_tracks`, ``contact_inflation``): such tracks are off by about twice what their
 covariance says. The first step at which some track's uncapped value reaches the
 cap is where the prediction stops being useful: the planner replans after that many steps. A
 value of 0 (a track already too uncertain now) asks for a replan at once; the planner decides
