@@ -70,7 +70,8 @@ class UncertaintyParams:
             track's (:func:`contact_tracks`) before it is predicted; 1 (the paper's) leaves every
             covariance as the tracker made it. On paper-100 such tracks have a position NEES
             90th percentile of 17 against the 4.6 of a consistent filter, lone ones 2.4
-            (``scripts/track_nees.py``).
+            (``scripts/track_nees.py``). Off in the paper's profile: 4 on paper-100 seeds
+            20-22 gained 25 episodes and lost 27 (docs/experiments.md).
     """
 
     horizon_steps: int = 30
