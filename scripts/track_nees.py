@@ -24,6 +24,7 @@ import numpy as np
 
 from hdagap_bringup.episode import episode_seed
 from hdagap_bringup.stack import NavigationStack, StackParams
+from hdagap_msgs_py.types import track_columns
 from hdagap_sim.scenarios import SCENARIOS
 from hdagap_sim.world import CrowdWorld
 
@@ -47,8 +48,7 @@ def samples(scenario_name: str, episodes: int, seed: int, max_steps: int) -> np.
             world.step(command)
             if len(tracks) == 0 or len(agents_xy) == 0:
                 continue
-            xy = np.column_stack([tracks["x"], tracks["y"]])
-            vel = np.column_stack([tracks["vx"], tracks["vy"]])
+            xy, vel = track_columns(tracks)
             in_range = np.hypot(*(xy - robot_xy).T) < scenario.sensor_range_m
             match = np.linalg.norm(xy[:, None] - agents_xy[None], axis=-1).argmin(axis=1)
             agents = agents_xy[match]
