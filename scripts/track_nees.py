@@ -2,6 +2,7 @@
 """Are the tracks' covariances honest? Errors and NEES of the tracks, by how close they stand.
 
     python scripts/track_nees.py --scenario paper-100 --episodes 4 --seed 99
+    python scripts/track_nees.py --scenario eth --episodes 30 --seed 99 --params FILE
 
 Evaluation only: runs the full stack in process (as ``bench --mode full`` does) for
 ``--episodes`` episodes of at most ``--max-steps`` steps and compares, every control step, each
@@ -11,6 +12,8 @@ track's own covariance block, follows chi-square with 2 degrees of freedom when 
 is honest: mean 2, 90th percentile 4.6. Rows split the tracks by the distance to the nearest
 other track (what the robot can see: within the sum of two agent radii, the discs touch) and,
 for comparison, by the distance from the matched agent to its nearest true neighbour.
+``--params`` applies ROS 2 parameter files over the stack's defaults as ``bench --params`` does
+(for example another ``process_noise_q_m2ps3`` on the tracker and the uncertainty node).
 The covariance inflation of touching tracks (``uncertainty.contact_inflation``) was set from
 it.
 """
@@ -19,11 +22,14 @@ from __future__ import annotations
 
 import argparse
 import itertools
+from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
+from hdagap_bringup.cli import bench_stack_params
 from hdagap_bringup.episode import episode_seed
-from hdagap_bringup.stack import NavigationStack, StackParams
+from hdagap_bringup.stack import NavigationStack
 from hdagap_msgs_py.types import track_columns
 from hdagap_sim.scenarios import SCENARIOS
 from hdagap_sim.world import CrowdWorld
@@ -31,10 +37,12 @@ from hdagap_sim.world import CrowdWorld
 COLUMNS = ("track_gap", "agent_gap", "pos_err", "vel_err", "pos_nees", "vel_nees")
 
 
-def samples(scenario_name: str, episodes: int, seed: int, max_steps: int) -> np.ndarray:
+def samples(
+    scenario_name: str, episodes: int, seed: int, max_steps: int, files: Sequence[Path] = ()
+) -> np.ndarray:
     """One row per track and step within sensor range of the robot, columns :data:`COLUMNS`."""
     scenario = SCENARIOS[scenario_name].with_overrides(max_steps=max_steps)
-    params = StackParams.for_scenario(scenario, "full")
+    params = bench_stack_params(scenario, "full", files)
     rows: list[np.ndarray] = []
     for index in range(episodes):
         world = CrowdWorld(scenario, episode_seed(seed, index))
@@ -96,8 +104,16 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--seed", type=int, default=99)
     parser.add_argument("--max-steps", type=int, default=800)
+    parser.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="ROS 2 parameter file over the stack's defaults, as for bench; repeatable",
+    )
     args = parser.parse_args()
-    r = samples(args.scenario, args.episodes, args.seed, args.max_steps)
+    r = samples(args.scenario, args.episodes, args.seed, args.max_steps, args.params)
     touch_m = 2.0 * SCENARIOS[args.scenario].agent_radius_m
     print(
         f"{args.scenario}: {len(r)} track-steps within sensor range; discs touch below {touch_m} m"
