@@ -104,6 +104,9 @@ class TrackerParams:
         beam_floor_m: standard deviation of a bias shared by one agent's returns (the
             detector's ``covariance_floor_m``).
         beam_iterations: linearisation points of the iterated update.
+        reacquire_m: a detection that would start a track, within this distance of a confirmed
+            track that got no update in the same scan, restarts that track instead (see
+            :meth:`MultiTargetTracker.update`); 0 turns it off.
     """
 
     agent_radius_m: float = 0.05
@@ -124,6 +127,7 @@ class TrackerParams:
     beam_rim_m: float = 0.005
     beam_floor_m: float = 0.0015
     beam_iterations: int = 3
+    reacquire_m: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -146,6 +150,7 @@ class TrackerParams:
             beam_rim_m=NON_NEGATIVE,
             beam_floor_m=NON_NEGATIVE,
             beam_iterations=at_least(1),
+            reacquire_m=NON_NEGATIVE,
         )
 
 
@@ -241,12 +246,16 @@ class MultiTargetTracker:
         self._update_assigned(det_tracks, z[det_used], r_used, stamp_s)
         self._commit_beams(beam_rows, beam_x, beam_p, stamp_s)
         origin = np.asarray(sensor_origin_xy_m, dtype=float)
+        missed_ids = self._ids[missed]
         self._count_misses(missed, z, origin, sensor_range_m, sensor_sector_rad)
         self._delete_stale(stamp_s)
         unassigned = _complement(det_rows, len(z))
         suppressed = fragments[unassigned]
         self.counters.incr("tracker.births_suppressed", int(np.count_nonzero(suppressed)))
-        self._birth(unassigned[~suppressed], z, r, stamp_s)
+        # Rows move as tracks are deleted: the missed tracks left, by id.
+        missed = np.flatnonzero(np.isin(self._ids, missed_ids))
+        newborn = self._reacquire(unassigned[~suppressed], z, r, missed, stamp_s)
+        self._birth(newborn, z, r, stamp_s)
 
     @property
     def _confirmed(self) -> npt.NDArray[np.bool_]:
@@ -442,6 +451,39 @@ class MultiTargetTracker:
         self.counters.incr("tracker.deletions_coasted", int(np.count_nonzero(coasted)))
         self.counters.incr("tracker.deletions_uncertain", int(np.count_nonzero(uncertain)))
         self._remove(np.flatnonzero(missed | coasted | uncertain))
+
+    def _reacquire(
+        self, cols: np.ndarray, z: FloatArray, r: FloatArray, missed: np.ndarray, stamp_s: float
+    ) -> np.ndarray:
+        """Restart missed confirmed tracks at new detections near them; returns the detections
+        left to start tracks.
+
+        A track that coasted behind another agent, or sat on the blob of two, may have learned a
+        wrong velocity and drifted out of its agent's gate: when the agent shows again, its
+        detection is too far to be assigned, and the track would linger as a ghost beside a new
+        one. Within ``reacquire_m`` of such a track (confirmed, missed in this scan) the
+        detection takes the track over, one to one by distance: the track keeps its id and
+        restarts at the detection with a new track's covariance and velocity.
+        """
+        prm = self.params
+        others = missed[self._confirmed[missed]] if len(missed) else missed
+        if prm.reacquire_m <= 0.0 or len(cols) == 0 or len(others) == 0:
+            return cols
+        dist = np.hypot(*(z[None, cols] - self._x[others, None, :2]).transpose(2, 0, 1))
+        near = dist <= prm.reacquire_m
+        rows, picks = linear_sum_assignment(np.where(near, dist, _UNASSIGNABLE))
+        ok = near[rows, picks]
+        rows, picks = others[rows[ok]], cols[picks[ok]]
+        if len(rows) == 0:
+            return cols
+        self._x[rows] = 0.0
+        self._x[rows, :2] = z[picks]
+        self._p[rows] = 0.0
+        self._p[rows, :2, :2] = r[picks]
+        self._p[rows, 2, 2] = self._p[rows, 3, 3] = prm.initial_velocity_sigma_mps**2
+        self._mark_hit(rows, stamp_s)
+        self.counters.incr("tracker.reacquisitions", len(rows))
+        return np.setdiff1d(cols, picks)
 
     def _birth(self, cols: np.ndarray, z: FloatArray, r: FloatArray, stamp_s: float) -> None:
         prm = self.params
