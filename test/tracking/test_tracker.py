@@ -441,6 +441,72 @@ def test_detection_covariances_are_used() -> None:
     assert abs(tracker.tracks()["y"][0] - 0.1) < 0.002
 
 
+def drifted_tracks(
+    tracker: MultiTargetTracker, starts: np.ndarray, vel_mps: np.ndarray, rng: np.random.Generator
+) -> float:
+    """Track agents from ``starts`` at ``vel_mps`` for 3 s, then let the tracks coast unseen for
+    1 s (a sensor range of zero) while the agents stop: the tracks drift ``vel_mps`` * 1 s
+    ahead of them. Returns the last stamp."""
+    for k in range(30):
+        tracker.update(noisy(starts + vel_mps * k * DT_S, rng), k * DT_S, ORIGIN, WIDE_RANGE_M)
+    for k in range(30, 40):
+        tracker.update(np.zeros((0, 2)), k * DT_S, ORIGIN, 0.0)
+    return 39 * DT_S
+
+
+@pytest.mark.parametrize("reacquire_m", [0.0, 0.1])
+def test_a_track_that_drifted_off_its_agent_is_restarted_where_the_agent_shows(
+    reacquire_m: float,
+) -> None:
+    rng = np.random.default_rng(81)
+    tracker = MultiTargetTracker(TrackerParams(reacquire_m=reacquire_m))
+    # Two agents 0.5 m apart; the one at x = 0 stopped at 2.9 s, the track coasted on at 5 cm/s.
+    starts = np.array([[0.0, 0.0], [0.0, 0.5]])
+    vel = np.array([[0.05, 0.0], [0.05, 0.0]])
+    stamp = drifted_tracks(tracker, starts, vel, rng)
+    before = by_id(tracker.tracks())
+    stopped = starts + vel * 29 * DT_S
+    # Only the first agent shows again, where it stopped: 5 cm behind its track, outside the gate.
+    tracker.update(stopped[:1], stamp + DT_S, ORIGIN, WIDE_RANGE_M)
+    after = by_id(tracker.tracks())
+    first = min(before, key=lambda i: abs(before[i]["y"]))
+    second = next(i for i in before if i != first)
+    assert np.hypot(before[first]["x"] - stopped[0, 0], before[first]["y"]) > 0.04
+    if reacquire_m == 0.0:
+        # The old track coasts on as a ghost; the agent's new track is not confirmed yet.
+        assert sorted(after) == sorted(before)
+        assert after[first]["x"] > stopped[0, 0] + 0.04
+        assert tracker.counters.values["tracker.births"] == 3
+    else:
+        # The same id, at the detection, at rest, with a new track's covariance.
+        assert sorted(after) == sorted(before)
+        restarted = after[first]
+        assert (restarted["x"], restarted["y"]) == (stopped[0, 0], stopped[0, 1])
+        assert (restarted["vx"], restarted["vy"]) == (0.0, 0.0)
+        expected = np.zeros((4, 4))
+        expected[:2, :2] = SIGMA_M**2 * np.eye(2)
+        expected[2, 2] = expected[3, 3] = TrackerParams().initial_velocity_sigma_mps ** 2
+        np.testing.assert_allclose(restarted["cov"], expected, rtol=1e-12, atol=1e-15)
+        assert tracker.counters.values["tracker.reacquisitions"] == 1
+        assert tracker.counters.values["tracker.births"] == 2
+    # The other track, 0.5 m from the detection, coasts on either way.
+    assert after[second]["x"] == pytest.approx(before[second]["x"] + before[second]["vx"] * DT_S)
+
+
+def test_a_detection_beside_a_track_that_was_updated_starts_its_own_track() -> None:
+    rng = np.random.default_rng(82)
+    tracker = MultiTargetTracker(TrackerParams(reacquire_m=0.1))
+    agent = np.array([[0.0, 0.0]])
+    stamp = confirm(tracker, agent, rng)
+    (track_id,) = tracker.tracks()["id"]
+    # The track takes its agent's detection; one 7 cm away (beyond a radius) is another agent.
+    tracker.update(np.array([[0.0, 0.0], [0.07, 0.0]]), stamp + DT_S, ORIGIN, WIDE_RANGE_M)
+    assert tracker.tracks()["id"].tolist() == [track_id]
+    assert abs(tracker.tracks()["x"][0]) < 0.005
+    assert tracker.counters.values.get("tracker.reacquisitions", 0) == 0
+    assert tracker.counters.values["tracker.births"] == 2
+
+
 @pytest.mark.parametrize(
     ("field", "value"),
     [
@@ -455,6 +521,7 @@ def test_detection_covariances_are_used() -> None:
         ("max_coast_s", -0.1),
         ("max_position_sigma_m", 0.0),
         ("visibility_margin_m", -0.001),
+        ("reacquire_m", -0.01),
     ],
 )
 def test_invalid_parameters_are_rejected(field: str, value: float) -> None:
