@@ -33,7 +33,10 @@ Each scan's detections update a set of constant-velocity Kalman tracks
    beside the detection the track was assigned (a fragment of its agent), or between it and
    another confirmed track (one blob of both). A detection that no track near it can explain is
    an agent walking out of a blob it formed with an untracked one: it gets a track at once, not
-   only once it is a radius away. Ids are never reused.
+   only once it is a radius away. With ``reacquire_m`` set, a detection that would start a track
+   within that distance of a confirmed track missed in this scan (one that coasted or sat on a
+   blob and drifted out of its agent's gate) restarts that track instead, keeping its id. Ids
+   are never reused.
 
 Only ``(detections, stamp, sensor origin, range)`` go in: no ground truth.
 """
@@ -105,8 +108,9 @@ class TrackerParams:
             detector's ``covariance_floor_m``).
         beam_iterations: linearisation points of the iterated update.
         reacquire_m: a detection that would start a track, within this distance of a confirmed
-            track that got no update in the same scan, restarts that track instead (see
-            :meth:`MultiTargetTracker.update`); 0 turns it off.
+            track that got no update in the same scan, restarts that track instead (the module
+            notes, step 5); 0 turns it off. Off by default: with 0.1 m (two radii) paper-100's
+            fresh seeds 23-24 gained 14 episodes and lost 14 (docs/experiments.md).
     """
 
     agent_radius_m: float = 0.05
