@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hdagap_bringup.cli import bench_stack_params
+from hdagap_bringup.cli import add_params_arg, bench_stack_params
 from hdagap_bringup.episode import episode_seed
 from hdagap_bringup.stack import NavigationStack
 from hdagap_msgs_py.types import track_columns
@@ -104,14 +104,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--seed", type=int, default=99)
     parser.add_argument("--max-steps", type=int, default=800)
-    parser.add_argument(
-        "--params",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="ROS 2 parameter file over the stack's defaults, as for bench; repeatable",
-    )
+    add_params_arg(parser, "ROS 2 parameter file over the stack's defaults, as for bench")
     args = parser.parse_args()
     r = samples(args.scenario, args.episodes, args.seed, args.max_steps, args.params)
     touch_m = 2.0 * SCENARIOS[args.scenario].agent_radius_m

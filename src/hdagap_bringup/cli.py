@@ -116,14 +116,7 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_graph_args(p: argparse.ArgumentParser, *, record_default: str) -> None:
-    p.add_argument(
-        "--params",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="ROS 2 parameter file (node: ros__parameters: ...) over the defaults; repeatable",
-    )
+    add_params_arg(p, "ROS 2 parameter file (node: ros__parameters: ...) over the defaults")
     p.add_argument("--record", type=Path, metavar="PATH", help=f"MCAP to write ({record_default})")
     p.add_argument("--no-record", action="store_true", help="record nothing")
     p.add_argument(
@@ -351,15 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help="--graph: real-time factor instead of lockstep (the default: outcomes as in-process)",
     )
-    bench.add_argument(
-        "--params",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="ROS 2 parameter file over the stack's defaults (node: ros__parameters: ...); "
-        "repeatable",
-    )
+    add_params_arg(bench)
 
     recover = sub.add_parser(
         "recover",
@@ -394,14 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run episode I of `bench --seed SEED` (the same episode seed); without it --seed "
         "is the episode's own seed",
     )
-    episode.add_argument(
-        "--params",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="ROS 2 parameter file over the stack's defaults, as for bench; repeatable",
-    )
+    add_params_arg(episode, "ROS 2 parameter file over the stack's defaults, as for bench")
     _add_oracle_arg(episode)
 
     plot = sub.add_parser("plot", help="picture of a recorded run, or of bench JSON reports")
@@ -719,6 +697,22 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         if record is not None:
             print(f"recording: {record} (parameters: {plan.params_file})")
     return outcome.exit_code
+
+
+def add_params_arg(
+    parser: argparse.ArgumentParser,
+    help_text: str = "ROS 2 parameter file over the stack's defaults (node: ros__parameters: ...)",
+) -> None:
+    """``--params FILE``, repeatable: ROS 2 parameter files, applied in the order given (the
+    bench-style scripts take it too)."""
+    parser.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help=f"{help_text}; repeatable",
+    )
 
 
 def _add_oracle_arg(parser: argparse.ArgumentParser) -> None:
