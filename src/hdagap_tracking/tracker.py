@@ -256,9 +256,11 @@ class MultiTargetTracker:
         unassigned = _complement(det_rows, len(z))
         suppressed = fragments[unassigned]
         self.counters.incr("tracker.births_suppressed", int(np.count_nonzero(suppressed)))
-        # Rows move as tracks are deleted: the missed tracks left, by id.
-        missed = np.flatnonzero(np.isin(self._ids, missed_ids))
-        newborn = self._reacquire(unassigned[~suppressed], z, r, missed, stamp_s)
+        newborn = unassigned[~suppressed]
+        if prm.reacquire_m > 0.0:
+            # Rows move as tracks are deleted: the missed tracks left, by id.
+            missed = np.flatnonzero(np.isin(self._ids, missed_ids))
+            newborn = self._reacquire(newborn, z, r, missed, stamp_s)
         self._birth(newborn, z, r, stamp_s)
 
     @property
@@ -469,36 +471,37 @@ class MultiTargetTracker:
         detection takes the track over, one to one by distance: the track keeps its id and
         restarts at the detection with a new track's covariance and velocity.
         """
-        prm = self.params
-        others = missed[self._confirmed[missed]] if len(missed) else missed
-        if prm.reacquire_m <= 0.0 or len(cols) == 0 or len(others) == 0:
+        others = missed[self._confirmed[missed]]
+        if len(cols) == 0 or len(others) == 0:
             return cols
         dist = np.hypot(*(z[None, cols] - self._x[others, None, :2]).transpose(2, 0, 1))
-        near = dist <= prm.reacquire_m
+        near = dist <= self.params.reacquire_m
         rows, picks = linear_sum_assignment(np.where(near, dist, _UNASSIGNABLE))
         ok = near[rows, picks]
         rows, picks = others[rows[ok]], cols[picks[ok]]
         if len(rows) == 0:
             return cols
-        self._x[rows] = 0.0
-        self._x[rows, :2] = z[picks]
-        self._p[rows] = 0.0
-        self._p[rows, :2, :2] = r[picks]
-        self._p[rows, 2, 2] = self._p[rows, 3, 3] = prm.initial_velocity_sigma_mps**2
+        self._x[rows], self._p[rows] = self._new_states(z[picks], r[picks])
         self._mark_hit(rows, stamp_s)
         self.counters.incr("tracker.reacquisitions", len(rows))
         return np.setdiff1d(cols, picks)
+
+    def _new_states(self, z: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """A new track's state and covariance at each detection: at rest, the detection's
+        covariance, velocity standard deviation ``initial_velocity_sigma_mps`` per axis."""
+        x = np.zeros((len(z), 4))
+        x[:, :2] = z
+        p = np.zeros((len(z), 4, 4))
+        p[:, :2, :2] = r
+        p[:, 2, 2] = p[:, 3, 3] = self.params.initial_velocity_sigma_mps**2
+        return x, p
 
     def _birth(self, cols: np.ndarray, z: FloatArray, r: FloatArray, stamp_s: float) -> None:
         prm = self.params
         n = len(cols)
         if n == 0:
             return
-        x = np.zeros((n, 4))
-        x[:, :2] = z[cols]
-        p = np.zeros((n, 4, 4))
-        p[:, :2, :2] = r[cols]
-        p[:, 2, 2] = p[:, 3, 3] = prm.initial_velocity_sigma_mps**2
+        x, p = self._new_states(z[cols], r[cols])
         ids = np.arange(self._next_id, self._next_id + n, dtype=np.uint32)
         self._next_id += n
         self._ids = np.concatenate([self._ids, ids])

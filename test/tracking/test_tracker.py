@@ -472,14 +472,13 @@ def test_a_track_that_drifted_off_its_agent_is_restarted_where_the_agent_shows(
     first = min(before, key=lambda i: abs(before[i]["y"]))
     second = next(i for i in before if i != first)
     assert np.hypot(before[first]["x"] - stopped[0, 0], before[first]["y"]) > 0.04
+    assert sorted(after) == sorted(before)
     if reacquire_m == 0.0:
         # The old track coasts on as a ghost; the agent's new track is not confirmed yet.
-        assert sorted(after) == sorted(before)
         assert after[first]["x"] > stopped[0, 0] + 0.04
         assert tracker.counters.values["tracker.births"] == 3
     else:
         # The same id, at the detection, at rest, with a new track's covariance.
-        assert sorted(after) == sorted(before)
         restarted = after[first]
         assert (restarted["x"], restarted["y"]) == (stopped[0, 0], stopped[0, 1])
         assert (restarted["vx"], restarted["vy"]) == (0.0, 0.0)
