@@ -17,8 +17,10 @@ really is then is the error. People with a gap in their rows are left out. Veloc
   Gaussian noise per axis (seeded by ``--seed`` and the person, the same for every ``q``),
   predicting from its own position and velocity.
 
-Prints one Markdown table per sequence: median / p90 error per estimator and horizon, and with
-``--by-speed`` the ``last step`` errors by the person's speed. The README's "Real crowds: asking
+Prints one Markdown table per sequence: median / p90 error per estimator and horizon, with
+``--by-speed`` the ``last step`` errors by the person's speed, and with ``--along-across`` the
+same errors split into their part along the person's direction of motion (a change of pace)
+and across it (a turn), for people walking at 0.5 m/s or faster. The README's "Real crowds: asking
 more room of later passes" quotes the default run.
 
 ``--social-force A:B ...`` also predicts everyone present at once with a social-force model
@@ -141,6 +143,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=2.0, help="samples skipped per person, s")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--by-speed", action="store_true")
+    ap.add_argument("--along-across", action="store_true")
     ap.add_argument(
         "--social-force",
         nargs="*",
@@ -167,6 +170,8 @@ def main() -> None:
     for name in a.sequences:
         errors: dict[tuple[str, float], list[np.ndarray]] = {}
         speeds: dict[float, list[np.ndarray]] = {}
+        # |error| along and across the direction of motion, per horizon: (n, 2) blocks.
+        parts: dict[float, list[np.ndarray]] = {}
         for person, p in enumerate(tracks(name, a.dt)):
             # The same noise for every q: the filters are compared on the same measurements.
             rng = np.random.default_rng([a.seed, SEQUENCES.index(name), person])
@@ -188,7 +193,14 @@ def main() -> None:
                 for label, (pos, vel) in guesses.items():
                     err = np.hypot(*(pos + h_s * vel - future).T)
                     errors.setdefault((label, h_s), []).append(err)
-                speeds.setdefault(h_s, []).append(np.hypot(*last.T))
+                speed = np.hypot(*last.T)
+                speeds.setdefault(h_s, []).append(speed)
+                err_xy = p[k] + h_s * last - future
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    u = last / speed[:, None]
+                along = np.einsum("ni,ni->n", err_xy, u)
+                across = u[:, 0] * err_xy[:, 1] - u[:, 1] * err_xy[:, 0]
+                parts.setdefault(h_s, []).append(np.abs(np.column_stack([along, across])))
         labels = list(dict.fromkeys(label for label, _ in errors))
         print(f"\n{name}: median / p90 error of a constant-velocity prediction, m\n")
         print("| velocity | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
@@ -211,6 +223,27 @@ def main() -> None:
                     sel = e[(v >= lo) & (v < hi)]
                     median, p90 = (np.median(sel), np.quantile(sel, 0.9)) if len(sel) else (0, 0)
                     cells.append(f"{median:.2f} / {p90:.2f} ({len(sel)})")
+                print(f"| {lo:g}-{hi:g} | " + " | ".join(cells) + " |")
+        if a.along_across:
+            print(
+                f"\n{name}: `last step` error along / across the direction of motion, "
+                "median / p90 (samples), m\n"
+            )
+            print("| speed, m/s | " + " | ".join(f"{h:g} s ahead" for h in a.horizons) + " |")
+            print("|---|" + "---|" * len(a.horizons))
+            for lo, hi in itertools.pairwise(SPEED_BINS[1:]):
+                cells = []
+                for h in a.horizons:
+                    v = np.concatenate(speeds[h])
+                    sel = np.concatenate(parts[h])[(v >= lo) & (v < hi)]
+                    if len(sel) == 0:
+                        cells.append("-")
+                        continue
+                    med, p90 = np.median(sel, axis=0), np.quantile(sel, 0.9, axis=0)
+                    cells.append(
+                        f"{med[0]:.2f} / {p90[0]:.2f} along, {med[1]:.2f} / {p90[1]:.2f} across"
+                        f" ({len(sel)})"
+                    )
                 print(f"| {lo:g}-{hi:g} | " + " | ".join(cells) + " |")
         if a.social_force:
             print(f"\n{name}: social-force prediction, median / p90 error, m\n")
