@@ -148,7 +148,11 @@ def _human_profile() -> StackParams:
         uncertainty=replace(
             paper.uncertainty,
             r_ins_m=collision_m + 0.1,
+            # Screened at 0.8, 1.2 and 1.4 m on fresh eth and hotel seeds: wider collided more,
+            # narrower changed little (docs/experiments.md).
             d_safe_max_m=1.0,
+            # Honest for the prediction as it is: 1.4-4.4 % of the people beyond the 95 % bound
+            # 0.5-3 s ahead on eth (scripts/bound_coverage.py).
             process_noise_q_m2ps3=0.05,
             # Not measured at this scale: the cap of 1.0 m stays fixed.
             crowd_step_m=0.0,
@@ -181,7 +185,8 @@ def _human_profile() -> StackParams:
             escape=replace(
                 paper.ssa.escape,
                 clear_m=collision_m + 0.3,
-                # People walking at the robot close at metres per second: 4 s is ample.
+                # People walking at the robot close at metres per second: 4 s is ample (6 and
+                # 8 s collided more on fresh eth seeds; docs/experiments.md).
                 horizon_s=4.0,
                 anticipation_s=2.0,
                 switch_fraction=0.0,
