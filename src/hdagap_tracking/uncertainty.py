@@ -32,7 +32,7 @@ how to honour it.
 ``scripts/bound_coverage.py`` measures how often the agents really end up beyond the bound. On
 the recorded crowds 1.4-4.4 % of the people do, from 0.5 to 3 s ahead (the white-noise
 acceleration grows the bound faster than the people's errors grow); on paper-100 about 2-4 %,
-but 5-8 % of the tracks that touch another (docs/experiments.md).
+but 4-8 % of the tracks that touch another (docs/experiments.md).
 """
 
 from __future__ import annotations
