@@ -98,17 +98,13 @@ def samples(
             for s, k_later in later:
                 later_ids, later_xy = history[k_later][2], history[k_later][3]
                 t = s * unc.dt_s
-                f = kalman.transition_matrix(t)
-                predicted = state @ f.T
-                cov = (f @ cov0 @ f.T + kalman.process_noise(t, unc.process_noise_q_m2ps3))[
-                    :, :2, :2
-                ]
+                predicted, cov = kalman.predict(state, cov0, t, unc.process_noise_q_m2ps3)
                 for i in np.flatnonzero(near):
                     j = np.flatnonzero(later_ids == ids[match[i]])
                     if len(j) == 0:
                         continue
                     e = later_xy[j[0]] - predicted[i, :2]
-                    nees = float(e @ np.linalg.solve(cov[i], e))
+                    nees = float(e @ np.linalg.solve(cov[i, :2, :2], e))
                     error = float(np.hypot(*e))
                     b = float(bound[i, s])
                     rows.append(np.array([t, float(touching[i]), error, b, min(b, cap), nees]))
