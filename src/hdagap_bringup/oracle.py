@@ -22,6 +22,13 @@ Modes (:data:`ORACLE_TRACKS`):
     the cost of estimation error; the difference to ``in_range`` that of missing tracks.
 ``velocity``
     The same, with the true velocity only: the tracker's positions are kept.
+``held``
+    The agents the tracker holds: each agent with a track's centre within one agent radius of
+    its own (the agent nearest that track), once however many tracks sit on it, at its true
+    position and velocity with zero covariance, as ``in_range`` gives it; ghosts (tracks near
+    no agent) and duplicates are gone. The difference to ``in_range`` is that of the agents the
+    tracker has no track for (hidden, merged into a blob, not yet confirmed); the difference to
+    ``state`` that of ghosts, duplicates and the tracks' covariances.
 
 The tracking core still runs on every scan in every mode, so its counters and compute times
 stay comparable with a run without the flag.
@@ -36,7 +43,7 @@ import numpy as np
 from hdagap_bringup.stack import scan_sector
 from hdagap_msgs_py.types import TRACK_DTYPE, FloatArray, LaserScanData, RobotState
 
-ORACLE_TRACKS = ("none", "in_range", "state", "velocity")
+ORACLE_TRACKS = ("none", "in_range", "state", "velocity", "held")
 """Values of ``bench --oracle-tracks``."""
 
 
@@ -97,6 +104,8 @@ class OracleTracking:
         vel = np.asarray(self.truth.agent_vel_mps, dtype=float).reshape(-1, 2)
         if self.mode == "in_range":
             return self._in_range(scan, odom, xy, vel)
+        if self.mode == "held":
+            return self._exact(held_agents(tracks, xy, self.agent_radius_m), xy, vel)
         return snap_to_truth(tracks, xy, vel, self.agent_radius_m, position=self.mode == "state")
 
     def _in_range(
@@ -110,12 +119,37 @@ class OracleTracking:
             middle = 0.5 * (first + last)
             off = np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - middle)))
             seen &= np.abs(off) <= 0.5 * (last - first)
-        out = np.zeros(int(seen.sum()), dtype=TRACK_DTYPE)
-        out["id"] = np.asarray(self.truth.agent_ids)[seen]
-        out["x"], out["y"] = xy[seen].T
-        out["vx"], out["vy"] = vel[seen].T
+        return self._exact(seen, xy, vel)
+
+    def _exact(self, agents: np.ndarray, xy: FloatArray, vel: FloatArray) -> np.ndarray:
+        """Tracks of the selected agents (a mask or indices) at their true state, no
+        covariance."""
+        ids = np.asarray(self.truth.agent_ids)[agents]
+        out = np.zeros(len(ids), dtype=TRACK_DTYPE)
+        out["id"] = ids
+        out["x"], out["y"] = xy[agents].T
+        out["vx"], out["vy"] = vel[agents].T
         out["radius"] = self.agent_radius_m
         return out
+
+
+def track_agents(
+    tracks: np.ndarray, agents_xy_m: FloatArray, agent_radius_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, agents)``: the tracks whose centre lies within ``agent_radius_m`` of an agent's,
+    and for each the index of the agent nearest it."""
+    if len(tracks) == 0 or len(agents_xy_m) == 0:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    txy = np.column_stack([tracks["x"], tracks["y"]])
+    dist = np.linalg.norm(txy[:, None] - agents_xy_m[None], axis=2)
+    nearest = np.argmin(dist, axis=1)
+    near = dist[np.arange(len(tracks)), nearest] < agent_radius_m
+    return np.flatnonzero(near), nearest[near]
+
+
+def held_agents(tracks: np.ndarray, agents_xy_m: FloatArray, agent_radius_m: float) -> np.ndarray:
+    """Indices (ascending) of the agents the tracker holds (:func:`track_agents`), each once."""
+    return np.unique(track_agents(tracks, agents_xy_m, agent_radius_m)[1])
 
 
 def snap_to_truth(
@@ -132,13 +166,7 @@ def snap_to_truth(
     Ids, radii and covariances stay the tracker's; tracks farther from every agent are unchanged.
     """
     out = tracks.copy()
-    if len(out) == 0 or len(agents_xy_m) == 0:
-        return out
-    txy = np.column_stack([out["x"], out["y"]])
-    dist = np.linalg.norm(txy[:, None] - agents_xy_m[None], axis=2)
-    nearest = np.argmin(dist, axis=1)
-    near = dist[np.arange(len(out)), nearest] < agent_radius_m
-    rows, agents = np.flatnonzero(near), nearest[near]
+    rows, agents = track_agents(out, agents_xy_m, agent_radius_m)
     out["vx"][rows], out["vy"][rows] = agents_vel_mps[agents].T
     if position:
         out["x"][rows], out["y"][rows] = agents_xy_m[agents].T

@@ -146,3 +146,32 @@ def test_bench_records_the_oracle_and_refuses_it_through_the_graph(tmp_path, cap
     assert f"episode 1: {e['outcome']}" in printed and f"after {e['steps']} steps" in printed
     assert main([*args, "--graph", "--oracle-tracks", "state"]) == 2
     assert "in-process only" in capsys.readouterr().err
+
+
+def test_held_gives_each_tracked_agent_once_exactly_and_drops_ghosts() -> None:
+    # Two tracks on agent 4 (a duplicate), one on agent 6 (beyond the range: held all the
+    # same), one near nobody (a ghost); agent 5 is within range but has no track.
+    tracked = tracks(
+        [
+            (1, 0.11, 0.01, 0.0, 0.0),
+            (2, 0.0, 0.27, 0.0, 0.0),
+            (3, 0.5, 0.5, 0, 0),
+            (9, 0.09, 0, 0, 0),
+        ]
+    )
+    oracle = OracleTracking(FakeCore(tracked), TRUTH, "held", RADIUS_M)
+    out = oracle.step(scan(360, 2 * math.pi), ROBOT)
+    assert out["id"].tolist() == [4, 6]
+    np.testing.assert_array_equal(np.column_stack([out["x"], out["y"]]), TRUTH.agent_xy_m[[0, 2]])
+    np.testing.assert_array_equal(
+        np.column_stack([out["vx"], out["vy"]]), TRUTH.agent_vel_mps[[0, 2]]
+    )
+    assert np.all(out["cov"] == 0) and np.all(out["radius"] == RADIUS_M)
+    assert (
+        len(
+            OracleTracking(FakeCore(tracks([])), TRUTH, "held", RADIUS_M).step(
+                scan(360, 2 * math.pi), ROBOT
+            )
+        )
+        == 0
+    )
