@@ -19,7 +19,9 @@ Modes (:data:`ORACLE_TRACKS`):
     The tracker's own tracks (which exist, their ids and covariances), each moved onto the true
     position and velocity of the agent nearest it when that agent's centre is within one agent
     radius; tracks farther from every agent are left as they are. The difference to ``none`` is
-    the cost of estimation error; the difference to ``in_range`` that of missing tracks.
+    the cost of estimation error; the difference to ``in_range`` that of missing tracks, ghosts,
+    duplicates and the covariances together (``held`` separates the missing tracks). A track
+    on the blob of two agents moves onto the nearer one and leaves the other uncovered.
 ``velocity``
     The same, with the true velocity only: the tracker's positions are kept.
 ``held``

@@ -167,11 +167,5 @@ def test_held_gives_each_tracked_agent_once_exactly_and_drops_ghosts() -> None:
         np.column_stack([out["vx"], out["vy"]]), TRUTH.agent_vel_mps[[0, 2]]
     )
     assert np.all(out["cov"] == 0) and np.all(out["radius"] == RADIUS_M)
-    assert (
-        len(
-            OracleTracking(FakeCore(tracks([])), TRUTH, "held", RADIUS_M).step(
-                scan(360, 2 * math.pi), ROBOT
-            )
-        )
-        == 0
-    )
+    nothing_held = OracleTracking(FakeCore(tracks([])), TRUTH, "held", RADIUS_M)
+    assert len(nothing_held.step(scan(360, 2 * math.pi), ROBOT)) == 0
