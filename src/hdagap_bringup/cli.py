@@ -723,7 +723,7 @@ def _add_oracle_arg(parser: argparse.ArgumentParser) -> None:
         help="evaluation only: hand the policy ground-truth tracks instead of its tracker's "
         "(in_range: every agent the lidar could reach; state / velocity: the tracker's tracks "
         "moved onto the true state / velocity; held: the agents the tracker has a track on, "
-        "exactly); in-process only",
+        "exactly; visible: the agents the scan's beams meet, exactly); in-process only",
     )
 
 

@@ -31,6 +31,12 @@ Modes (:data:`ORACLE_TRACKS`):
     no agent) and duplicates are gone. The difference to ``in_range`` is that of the agents the
     tracker has no track for (hidden, merged into a blob, not yet confirmed); the difference to
     ``state`` that of ghosts, duplicates and the tracks' covariances.
+``visible``
+    The agents this scan shows: each agent that at least one of its beams meets first within
+    the range (noise-free ray casting from the scan's pose), exactly, as ``in_range`` gives it.
+    The agents hidden behind others are gone. The difference to ``in_range`` is what occlusion
+    costs; the difference to ``held`` that of the agents the scan shows but the tracker has no
+    track for (dropped or merged by the detector, not yet confirmed).
 
 The tracking core still runs on every scan in every mode, so its counters and compute times
 stay comparable with a run without the flag.
@@ -44,8 +50,9 @@ import numpy as np
 
 from hdagap_bringup.stack import scan_sector
 from hdagap_msgs_py.types import TRACK_DTYPE, FloatArray, LaserScanData, RobotState
+from hdagap_sim.lidar import first_circle_hit
 
-ORACLE_TRACKS = ("none", "in_range", "state", "velocity", "held")
+ORACLE_TRACKS = ("none", "in_range", "state", "velocity", "held", "visible")
 """Values of ``bench --oracle-tracks``."""
 
 
@@ -108,6 +115,8 @@ class OracleTracking:
             return self._in_range(scan, odom, xy, vel)
         if self.mode == "held":
             return self._exact(held_agents(tracks, xy, self.agent_radius_m), xy, vel)
+        if self.mode == "visible":
+            return self._exact(visible_agents(scan, odom, xy, self.agent_radius_m), xy, vel)
         return snap_to_truth(tracks, xy, vel, self.agent_radius_m, position=self.mode == "state")
 
     def _in_range(
@@ -152,6 +161,17 @@ def track_agents(
 def held_agents(tracks: np.ndarray, agents_xy_m: FloatArray, agent_radius_m: float) -> np.ndarray:
     """Indices (ascending) of the agents the tracker holds (:func:`track_agents`), each once."""
     return np.unique(track_agents(tracks, agents_xy_m, agent_radius_m)[1])
+
+
+def visible_agents(
+    scan: LaserScanData, pose: RobotState, agents_xy_m: FloatArray, agent_radius_m: float
+) -> np.ndarray:
+    """Indices (ascending) of the agents that at least one of the scan's beams, cast noise-free
+    from ``pose``, meets first within the scan's range."""
+    first = first_circle_hit(
+        pose.position, scan.angles_rad + pose.yaw_rad, agents_xy_m, agent_radius_m, scan.range_max_m
+    )
+    return np.unique(first[first >= 0])
 
 
 def snap_to_truth(

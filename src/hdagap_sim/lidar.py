@@ -37,15 +37,50 @@ def ray_circle_distances(
         (m,) distances: ``inf`` for a ray that hits nothing, 0 for every ray if the origin lies in
         or on a circle. A tangent ray counts as a hit.
     """
-    angles = np.asarray(ray_angles_rad, dtype=float)
+    t = _distances_per_circle(origin_xy_m, ray_angles_rad, centers_xy_m, radii_m)
+    return t.min(axis=0) if len(t) else np.full(t.shape[1], np.inf)
+
+
+def first_circle_hit(
+    origin_xy_m: npt.ArrayLike,
+    ray_angles_rad: npt.ArrayLike,
+    centers_xy_m: npt.ArrayLike,
+    radii_m: npt.ArrayLike,
+    range_max_m: float = math.inf,
+) -> npt.NDArray[np.intp]:
+    """Which circle each ray meets first within ``range_max_m``, noise-free (as
+    :func:`ray_circle_distances` measures it).
+
+    Returns:
+        (m,) circle indices, ``-1`` for a ray that meets none within the range. With the origin
+        in or on a circle, every ray meets (the first such) one at distance 0.
+    """
+    t = _distances_per_circle(origin_xy_m, ray_angles_rad, centers_xy_m, radii_m)
+    if len(t) == 0:
+        return np.full(t.shape[1], -1, dtype=np.intp)
+    first = t.argmin(axis=0)
+    distance = t[first, np.arange(t.shape[1])]
+    return np.where(np.isfinite(distance) & (distance <= range_max_m), first, -1)
+
+
+def _distances_per_circle(
+    origin_xy_m: npt.ArrayLike,
+    ray_angles_rad: npt.ArrayLike,
+    centers_xy_m: npt.ArrayLike,
+    radii_m: npt.ArrayLike,
+) -> FloatArray:
+    """(n, m) distance along each ray to each circle (``inf``: missed); with the origin in or on
+    a circle, 0 for that circle on every ray and ``inf`` for the others."""
+    angles = np.asarray(ray_angles_rad, dtype=float).reshape(-1)
     origin = np.asarray(origin_xy_m, dtype=float)
     rel = np.asarray(centers_xy_m, dtype=float).reshape(-1, 2) - origin
     radii = np.broadcast_to(np.asarray(radii_m, dtype=float), (len(rel),))
-    if len(rel) == 0:
-        return np.full(angles.shape, np.inf)
     q = np.einsum("ij,ij->i", rel, rel) - radii * radii
-    if np.any(q <= 0.0):
-        return np.zeros(angles.shape)
+    inside = np.flatnonzero(q <= 0.0)
+    if len(inside):
+        t = np.full((len(rel), len(angles)), np.inf)
+        t[inside[0]] = 0.0
+        return t
     # Circles x beams in one product: b[j, i] = (c_j - o) . d_i.
     b = rel @ np.stack([np.cos(angles), np.sin(angles)])
     q_col = q[:, None]
@@ -60,7 +95,7 @@ def ray_circle_distances(
     # to the circle).
     np.divide(q_col, t, out=t, where=hit)
     np.copyto(t, np.inf, where=~hit)
-    return t.min(axis=0)
+    return t
 
 
 def beam_layout(n_beams: int, fov_rad: float) -> tuple[float, float]:

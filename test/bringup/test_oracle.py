@@ -169,3 +169,31 @@ def test_held_gives_each_tracked_agent_once_exactly_and_drops_ghosts() -> None:
     assert np.all(out["cov"] == 0) and np.all(out["radius"] == RADIUS_M)
     nothing_held = OracleTracking(FakeCore(tracks([])), TRUTH, "held", RADIUS_M)
     assert len(nothing_held.step(scan(360, 2 * math.pi), ROBOT)) == 0
+
+
+def test_visible_gives_the_agents_the_beams_meet_and_leaves_the_hidden_out() -> None:
+    # Agent 4 at 0.1 m hides agent 8 straight behind it (0.2 m, its nearest point within range);
+    # agent 5 is in plain sight, 6 and 7 are beyond the range.
+    truth = Truth(
+        agent_xy_m=np.vstack([TRUTH.agent_xy_m, [[0.2, 0.0]]]),
+        agent_vel_mps=np.vstack([TRUTH.agent_vel_mps, [[0.0, -0.01]]]),
+        agent_ids=np.append(TRUTH.agent_ids, 8),
+    )
+    full = scan(360, 2 * math.pi)
+    visible = OracleTracking(FakeCore(tracks([])), truth, "visible", RADIUS_M).step(full, ROBOT)
+    assert visible["id"].tolist() == [4, 5]
+    np.testing.assert_array_equal(
+        np.column_stack([visible["vx"], visible["vy"]]), truth.agent_vel_mps[:2]
+    )
+    assert np.all(visible["cov"] == 0)
+    # in_range reaches the hidden one too.
+    in_range = OracleTracking(FakeCore(tracks([])), truth, "in_range", RADIUS_M).step(full, ROBOT)
+    assert in_range["id"].tolist() == [4, 5, 8]
+    # Seen from beside the pair, both show; a forward half scan turned away shows neither of them.
+    beside = RobotState(0.15, -0.12, 0.0, 0.0, 0.0, 0.0)
+    beside_ids = OracleTracking(FakeCore(tracks([])), truth, "visible", RADIUS_M).step(full, beside)
+    assert {4, 8} <= set(beside_ids["id"].tolist())
+    away = RobotState(0.0, 0.0, math.pi, 0.0, 0.0, 0.0)
+    forward = scan(181, math.pi)
+    turned = OracleTracking(FakeCore(tracks([])), truth, "visible", RADIUS_M).step(forward, away)
+    assert turned["id"].tolist() == [5]

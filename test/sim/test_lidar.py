@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hdagap_sim.lidar import beam_layout, cast_scan, ray_circle_distances
+from hdagap_sim.lidar import beam_layout, cast_scan, first_circle_hit, ray_circle_distances
 
 
 def _rays(*angles_rad: float) -> np.ndarray:
@@ -303,3 +303,16 @@ def test_dense_crowd_matches_scalar_reference() -> None:
     expected = [_reference_distance(a, centers, radii) for a in angles]
     np.testing.assert_allclose(got, expected, rtol=1e-9)
     assert np.isfinite(got).sum() > 100
+
+
+def test_first_circle_hit_names_the_nearer_circle_and_respects_the_range() -> None:
+    circles = np.array([[3.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    first = first_circle_hit((0.0, 0.0), _rays(0.0, math.pi / 2, math.pi), circles, 0.5)
+    assert first.tolist() == [1, 2, -1]
+    # The circle straight up is 1.5 m away: beyond a 1 m range; the nearer one at 0.5 m is not.
+    near_only = first_circle_hit((0.0, 0.0), _rays(0.0, math.pi / 2), circles, 0.5, 1.0)
+    assert near_only.tolist() == [1, -1]
+    assert first_circle_hit((0.0, 0.0), _rays(0.0), np.empty((0, 2)), 0.5).tolist() == [-1]
+    # From inside the second circle every ray meets it, at distance 0.
+    inside = first_circle_hit((1.1, 0.0), _rays(0.0, 2.0, 4.0), circles, 0.5, 0.1)
+    assert inside.tolist() == [1, 1, 1]
