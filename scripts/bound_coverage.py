@@ -21,7 +21,6 @@ the track's disc touches another track's.
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Sequence
 from dataclasses import replace
@@ -29,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hdagap_bringup.cli import add_params_arg, bench_stack_params
+from hdagap_bringup.cli import bench_stack_params, episode_sampling_parser
 from hdagap_bringup.episode import episode_seed
 from hdagap_bringup.stack import NavigationStack
 from hdagap_sim.scenarios import SCENARIOS
@@ -122,11 +121,7 @@ def table_row(label: str, s: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scenario", default="eth")
-    parser.add_argument("--episodes", type=int, default=30)
-    parser.add_argument("--seed", type=int, default=99)
-    parser.add_argument("--max-steps", type=int, default=800)
+    parser = episode_sampling_parser(__doc__, "eth", 30)
     parser.add_argument(
         "--horizons", type=float, nargs="+", default=[0.5, 1.0, 2.0, 3.0], help="seconds ahead"
     )
@@ -136,7 +131,6 @@ def main() -> None:
         default=None,
         help="tracks this close to the robot, m (default: the sensor range)",
     )
-    add_params_arg(parser, "ROS 2 parameter file over the stack's defaults, as for bench")
     args = parser.parse_args()
     scenario = SCENARIOS[args.scenario]
     within = scenario.sensor_range_m if args.within is None else args.within

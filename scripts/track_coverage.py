@@ -27,14 +27,13 @@ ROS 2 parameter files over the stack's defaults as ``bench --params`` does.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from hdagap_bringup.cli import add_params_arg, bench_stack_params
+from hdagap_bringup.cli import bench_stack_params, episode_sampling_parser
 from hdagap_bringup.episode import episode_seed
 from hdagap_bringup.oracle import visible_agents
 from hdagap_bringup.stack import NavigationStack
@@ -91,13 +90,8 @@ def table_row(label: str, s: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scenario", default="paper-100")
-    parser.add_argument("--episodes", type=int, default=4)
-    parser.add_argument("--seed", type=int, default=99)
-    parser.add_argument("--max-steps", type=int, default=800)
+    parser = episode_sampling_parser(__doc__, "paper-100", 4)
     parser.add_argument("--bands", type=int, default=5, help="distance bands (default 5)")
-    add_params_arg(parser, "ROS 2 parameter file over the stack's defaults, as for bench")
     args = parser.parse_args()
     scenario = SCENARIOS[args.scenario]
     r = samples(args.scenario, args.episodes, args.seed, args.max_steps, args.params)

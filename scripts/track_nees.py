@@ -20,14 +20,13 @@ it.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from hdagap_bringup.cli import add_params_arg, bench_stack_params
+from hdagap_bringup.cli import bench_stack_params, episode_sampling_parser
 from hdagap_bringup.episode import episode_seed
 from hdagap_bringup.stack import NavigationStack
 from hdagap_msgs_py.types import track_columns
@@ -99,12 +98,7 @@ def table_row(label: str, s: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scenario", default="paper-100")
-    parser.add_argument("--episodes", type=int, default=4)
-    parser.add_argument("--seed", type=int, default=99)
-    parser.add_argument("--max-steps", type=int, default=800)
-    add_params_arg(parser, "ROS 2 parameter file over the stack's defaults, as for bench")
+    parser = episode_sampling_parser(__doc__, "paper-100", 4)
     args = parser.parse_args()
     r = samples(args.scenario, args.episodes, args.seed, args.max_steps, args.params)
     touch_m = 2.0 * SCENARIOS[args.scenario].agent_radius_m

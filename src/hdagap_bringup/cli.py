@@ -699,6 +699,21 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+def episode_sampling_parser(
+    doc: str | None, scenario: str = "paper-100", episodes: int = 4
+) -> argparse.ArgumentParser:
+    """The arguments the bench-style evaluation scripts share: ``--scenario``, ``--episodes``,
+    ``--seed`` (99) and ``--max-steps`` (800) per episode, and ``--params`` as for ``bench``.
+    The description is the first line of ``doc``."""
+    parser = argparse.ArgumentParser(description=(doc or "").split("\n")[0])
+    parser.add_argument("--scenario", default=scenario)
+    parser.add_argument("--episodes", type=int, default=episodes)
+    parser.add_argument("--seed", type=int, default=99)
+    parser.add_argument("--max-steps", type=int, default=800)
+    add_params_arg(parser, "ROS 2 parameter file over the stack's defaults, as for bench")
+    return parser
+
+
 def add_params_arg(
     parser: argparse.ArgumentParser,
     help_text: str = "ROS 2 parameter file over the stack's defaults (node: ros__parameters: ...)",

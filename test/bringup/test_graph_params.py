@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hdagap_bringup import cli, graph
-from hdagap_bringup.cli import bench_stack_params, main
+from hdagap_bringup.cli import bench_stack_params, episode_sampling_parser, main
 from hdagap_bringup.graph import STACK_NODES, ParameterError
 from hdagap_bringup.orchestrator import describe_exit, node_argv, stale_fastdds_shm
 from hdagap_bringup.stack import OdometryBuffer, PlanningCore, SafetyCore, StackParams
@@ -189,6 +189,26 @@ def test_in_process_bench_applies_parameter_files(tmp_path: Path) -> None:
     path.write_text("planner:\n  ros__parameters:\n    planner:\n      mode: sgap\n")
     with pytest.raises(ParameterError, match=r"planner\.mode"):
         bench_stack_params(scenario, "full", [path])
+
+
+def test_evaluation_scripts_parse_episodes_seed_and_repeated_parameter_files() -> None:
+    parser = episode_sampling_parser("What the script measures.\n\nMore.", "eth", 30)
+    assert parser.description == "What the script measures."
+    defaults = parser.parse_args([])
+    assert (defaults.scenario, defaults.episodes, defaults.seed, defaults.max_steps) == (
+        "eth",
+        30,
+        99,
+        800,
+    )
+    assert defaults.params == []
+    args = parser.parse_args(
+        ["--scenario", "hotel", "--seed", "3", "--params", "a.yaml", "--params", "b.yaml"]
+    )
+    assert (args.scenario, args.seed) == ("hotel", 3)
+    assert args.params == [Path("a.yaml"), Path("b.yaml")]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--episodes", "four"])
 
 
 def test_node_command_lines(tmp_path: Path) -> None:
