@@ -75,6 +75,8 @@ def _distances_per_circle(
     origin = np.asarray(origin_xy_m, dtype=float)
     rel = np.asarray(centers_xy_m, dtype=float).reshape(-1, 2) - origin
     radii = np.broadcast_to(np.asarray(radii_m, dtype=float), (len(rel),))
+    if len(rel) == 0:
+        return np.full((0, len(angles)), np.inf)
     q = np.einsum("ij,ij->i", rel, rel) - radii * radii
     inside = np.flatnonzero(q <= 0.0)
     if len(inside):
