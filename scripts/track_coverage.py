@@ -40,7 +40,6 @@ from hdagap_bringup.stack import NavigationStack
 from hdagap_msgs_py.types import FloatArray, track_columns
 from hdagap_sim.scenarios import SCENARIOS
 from hdagap_sim.world import CrowdWorld
-from hdagap_tracking.detection import detect_agents
 
 STATES = ("tracked", "detected", "seen", "hidden")
 
@@ -73,10 +72,11 @@ def samples(
             if not reach.any():
                 continue
             agents, distance = agents[reach], distance[reach]
-            detections = detect_agents(scan, odom, params.detector)
             state = np.full(len(agents), STATES.index("hidden"))
             state[visible_agents(scan, pose, agents, radius)] = STATES.index("seen")
-            state[within(detections, agents, radius)] = STATES.index("detected")
+            state[within(stack.tracking.last_detections_m, agents, radius)] = STATES.index(
+                "detected"
+            )
             tracks_xy, _ = track_columns(stack.tracks)
             state[within(tracks_xy, agents, radius)] = STATES.index("tracked")
             rows.append(np.column_stack([distance, state]))

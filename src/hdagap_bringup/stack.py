@@ -229,6 +229,8 @@ class TrackingCore:
         sanitizer: the scan checks (it remembers the previous stamp and beam layout).
         counters: ``scan.<cause>`` per checked scan, ``odom.non_finite``.
         last_causes: the causes found in the last scan (plus ``odom.non_finite``).
+        last_detections_m: (k, 2) the agents detected in the last scan, in ``odom`` (none when
+            it was rejected).
         timings_s: ``detect_track`` compute time per scan, s.
     """
 
@@ -238,6 +240,7 @@ class TrackingCore:
         self.sanitizer = ScanSanitizer()
         self.counters = Counters()
         self.last_causes: tuple[str, ...] = ()
+        self.last_detections_m: FloatArray = np.zeros((0, 2))
         self.timings_s: dict[str, list[float]] = {"detect_track": []}
 
     def step(self, scan: LaserScanData, odom: RobotState) -> np.ndarray:
@@ -255,10 +258,12 @@ class TrackingCore:
         if checked.scan is None or "odom.non_finite" in causes:
             # Predict only: with a sensor range of zero no track is expected to be seen.
             origin = np.zeros(2) if "odom.non_finite" in causes else odom.position
-            self.tracker.update(np.zeros((0, 2)), checked.stamp_s, origin, 0.0)
+            self.last_detections_m = np.zeros((0, 2))
+            self.tracker.update(self.last_detections_m, checked.stamp_s, origin, 0.0)
         else:
             scan = checked.scan
             detections, covariances = detect_agents_with_covariance(scan, odom, self.detector)
+            self.last_detections_m = detections
             beams = (
                 BeamScan.from_scan(scan, odom, self.detector.range_noise_sigma_m)
                 if self.tracker.params.beam_update

@@ -59,6 +59,19 @@ def test_rejected_scans_let_the_tracks_coast(lidar: SimulatedLidar) -> None:
     assert len(core.step(lidar.scan(AGENT, stamp_s=t), _pose(t))) == 1
 
 
+def test_the_core_keeps_the_last_scan_s_detections_in_odom(lidar: SimulatedLidar) -> None:
+    core = _core()
+    t = _confirmed(core, lidar)
+    # The robot 0.2 m along x and turned: the detection is in odom, not in the scan's frame.
+    pose = RobotState(0.2, 0.0, 0.5 * math.pi, 0.0, 0.0, t)
+    core.step(lidar.scan(AGENT, pose=pose, stamp_s=t), pose)
+    assert core.last_detections_m.shape == (1, 2)
+    np.testing.assert_allclose(core.last_detections_m[0], AGENT[0], atol=0.005)
+    scan = lidar.scan(AGENT, pose=pose, stamp_s=round(t + 0.1, 9))
+    core.step(replace(scan, ranges_m=np.zeros(0)), pose)
+    assert core.last_detections_m.shape == (0, 2)
+
+
 def test_bad_ranges_are_counted_and_the_agent_still_tracked(lidar: SimulatedLidar) -> None:
     core = _core()
     t = _confirmed(core, lidar)
