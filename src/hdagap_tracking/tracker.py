@@ -35,8 +35,10 @@ Each scan's detections update a set of constant-velocity Kalman tracks
    an agent walking out of a blob it formed with an untracked one: it gets a track at once, not
    only once it is a radius away. With ``reacquire_m`` set, a detection that would start a track
    within that distance of a confirmed track missed in this scan (one that coasted or sat on a
-   blob and drifted out of its agent's gate) restarts that track instead, keeping its id. Ids
-   are never reused.
+   blob and drifted out of its agent's gate) restarts that track instead, keeping its id. With
+   ``confirm_isolated_m`` set, a track born farther than that from every track and from the
+   other detections starting tracks is confirmed at once: an agent coming into view, where a
+   spurious split lies beside its agent's track. Ids are never reused.
 
 Only ``(detections, stamp, sensor origin, range)`` go in: no ground truth.
 """
@@ -111,6 +113,9 @@ class TrackerParams:
             track that got no update in the same scan, restarts that track instead (the module
             notes, step 5); 0 turns it off. Off by default: with 0.1 m (two radii) paper-100's
             fresh seeds 23-24 gained 14 episodes and lost 14 (docs/experiments.md).
+        confirm_isolated_m: a track born from a detection farther than this from every track
+            and from every other detection that starts a track in the same scan is confirmed at
+            once (the module notes, step 5); 0 turns it off. Off by default.
     """
 
     agent_radius_m: float = 0.05
@@ -132,6 +137,7 @@ class TrackerParams:
     beam_floor_m: float = 0.0015
     beam_iterations: int = 3
     reacquire_m: float = 0.0
+    confirm_isolated_m: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -155,6 +161,7 @@ class TrackerParams:
             beam_floor_m=NON_NEGATIVE,
             beam_iterations=at_least(1),
             reacquire_m=NON_NEGATIVE,
+            confirm_isolated_m=NON_NEGATIVE,
         )
 
 
@@ -502,18 +509,30 @@ class MultiTargetTracker:
         if n == 0:
             return
         x, p = self._new_states(z[cols], r[cols])
+        hits = np.where(self._isolated(z[cols]), max(prm.confirm_hits, 1), 1)
         ids = np.arange(self._next_id, self._next_id + n, dtype=np.uint32)
         self._next_id += n
         self._ids = np.concatenate([self._ids, ids])
         self._x = np.concatenate([self._x, x])
         self._p = np.concatenate([self._p, p])
-        self._hits = np.concatenate([self._hits, np.ones(n, dtype=int)])
+        self._hits = np.concatenate([self._hits, hits])
         self._misses = np.concatenate([self._misses, np.zeros(n, dtype=int)])
         self._last_hit_s = np.concatenate([self._last_hit_s, np.full(n, stamp_s)])
         self.counters.incr("tracker.births", n)
-        # A track born confirmed (confirm_hits = 1) counts as confirmed at once.
-        if prm.confirm_hits <= 1:
-            self.counters.incr("tracker.confirmations", n)
+        # A track born confirmed (confirm_hits = 1, or isolated) counts as confirmed at once.
+        self.counters.incr("tracker.confirmations", int(np.count_nonzero(hits >= prm.confirm_hits)))
+
+    def _isolated(self, z: FloatArray) -> npt.NDArray[np.bool_]:
+        """Which of the detections starting tracks lie farther than ``confirm_isolated_m`` from
+        every track and from each other: an agent coming into view, not a piece of one."""
+        reach = self.params.confirm_isolated_m
+        if reach <= 0.0:
+            return np.zeros(len(z), dtype=bool)
+        others = np.concatenate([self._x[:, :2], z])
+        dist = np.hypot(*(z[:, None] - others[None, :]).transpose(2, 0, 1))
+        # A detection is no neighbour of itself.
+        dist[np.arange(len(z)), len(self._x) + np.arange(len(z))] = np.inf
+        return np.all(dist > reach, axis=1)
 
     def _remove(self, rows: np.ndarray) -> None:
         if len(rows) == 0:

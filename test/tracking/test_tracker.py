@@ -116,6 +116,29 @@ def test_new_agent_is_reported_after_confirm_hits(confirm_hits: int) -> None:
     assert tracker.counters.values["tracker.confirmations"] == 2
 
 
+def test_isolated_birth_is_confirmed_at_once_and_a_crowded_one_waits() -> None:
+    rng = np.random.default_rng(21)
+    tracker = MultiTargetTracker(TrackerParams(confirm_hits=3, confirm_isolated_m=0.1))
+    # Alone in an empty scene: reported at its first scan.
+    tracker.update(np.array([[0.3, 0.0]]), 0.0, ORIGIN, WIDE_RANGE_M)
+    assert len(tracker.tracks()) == 1
+    t = confirm(tracker, np.array([[0.3, 0.0]]), rng)
+    # 0.15 m from the track: an agent coming into view, reported at once. 0.08 m from the
+    # track (beyond one radius, so not a fragment it explains), and a pair 0.06 m apart far
+    # from it: each may be a piece of an agent, and waits for three hits.
+    isolated = np.array([[0.3, 0.15]])
+    beside = np.array([[0.3, -0.08]])
+    pair = np.array([[-0.5, 0.0], [-0.5, 0.06]])
+    truth = np.concatenate([[[0.3, 0.0]], isolated, beside, pair])
+    reported = []
+    for _ in range(3):
+        t += DT_S
+        tracker.update(noisy(truth, rng), t, ORIGIN, WIDE_RANGE_M)
+        reported.append(len(tracker.tracks()))
+    assert reported == [2, 2, 5]
+    assert tracker.counters.values["tracker.confirmations"] == 5
+
+
 def test_new_track_starts_at_the_detection_at_rest() -> None:
     prm = TrackerParams(confirm_hits=1, initial_velocity_sigma_mps=0.03)
     tracker = MultiTargetTracker(prm)
@@ -521,6 +544,7 @@ def test_a_detection_beside_a_track_that_was_updated_starts_its_own_track() -> N
         ("max_position_sigma_m", 0.0),
         ("visibility_margin_m", -0.001),
         ("reacquire_m", -0.01),
+        ("confirm_isolated_m", -0.01),
     ],
 )
 def test_invalid_parameters_are_rejected(field: str, value: float) -> None:

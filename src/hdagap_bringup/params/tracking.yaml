@@ -41,6 +41,7 @@ tracking:
       beam_floor_m: 0.0015
       beam_iterations: 3
       reacquire_m: 0.0
+      confirm_isolated_m: 0.0
     odom_wait_s: 0.05
     stats_file: ''
     scheduling: normal
