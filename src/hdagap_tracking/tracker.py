@@ -115,7 +115,8 @@ class TrackerParams:
             fresh seeds 23-24 gained 14 episodes and lost 14 (docs/experiments.md).
         confirm_isolated_m: a track born from a detection farther than this from every track
             and from every other detection that starts a track in the same scan is confirmed at
-            once (the module notes, step 5); 0 turns it off. Off by default.
+            once (the module notes, step 5); 0 turns it off. The price: a lone spurious
+            detection is reported until its misses delete it (step 4). Off by default.
     """
 
     agent_radius_m: float = 0.05

@@ -188,6 +188,24 @@ def test_a_single_spurious_detection_is_never_reported() -> None:
     assert tracker.counters.values["tracker.confirmations"] == 1
 
 
+def test_an_isolated_spurious_detection_is_reported_until_its_misses_delete_it() -> None:
+    # The price of confirm_isolated_m: clutter far from everything is confirmed at birth.
+    rng = np.random.default_rng(22)
+    prm = TrackerParams(confirm_isolated_m=0.1)
+    tracker = MultiTargetTracker(prm)
+    agent = np.array([[0.1, 0.0]])
+    t = confirm(tracker, agent, rng)
+    t += DT_S
+    tracker.update(np.vstack([noisy(agent, rng), [[0.0, 1.0]]]), t, ORIGIN, WIDE_RANGE_M)
+    reported = [len(tracker.tracks())]
+    for _ in range(prm.max_misses):
+        t += DT_S
+        tracker.update(noisy(agent, rng), t, ORIGIN, WIDE_RANGE_M)
+        reported.append(len(tracker.tracks()))
+    assert reported == [2] * prm.max_misses + [1]
+    assert tracker.counters.values["tracker.deletions_missed"] == 1
+
+
 def test_fragment_next_to_a_confirmed_track_starts_no_track() -> None:
     rng = np.random.default_rng(22)
     tracker = MultiTargetTracker()
