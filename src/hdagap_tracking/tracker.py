@@ -37,8 +37,8 @@ Each scan's detections update a set of constant-velocity Kalman tracks
    within that distance of a confirmed track missed in this scan (one that coasted or sat on a
    blob and drifted out of its agent's gate) restarts that track instead, keeping its id. With
    ``confirm_isolated_m`` set, a track born farther than that from every track and from the
-   other detections starting tracks is confirmed at once: an agent coming into view, where a
-   spurious split lies beside its agent's track. Ids are never reused.
+   other detections starting tracks is confirmed at once: an agent coming into view is born
+   apart from the rest, a spurious split beside its agent's track. Ids are never reused.
 
 Only ``(detections, stamp, sensor origin, range)`` go in: no ground truth.
 """
