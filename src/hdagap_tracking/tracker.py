@@ -116,7 +116,8 @@ class TrackerParams:
         confirm_isolated_m: a track born from a detection farther than this from every track
             and from every other detection that starts a track in the same scan is confirmed at
             once (the module notes, step 5); 0 turns it off. The price: a lone spurious
-            detection is reported until its misses delete it (step 4). Off by default.
+            detection is reported until its misses delete it (step 4). Off by default: with
+            0.1 m paper-100's seeds 25-28 gained 38 episodes and lost 52 (docs/experiments.md).
     """
 
     agent_radius_m: float = 0.05
