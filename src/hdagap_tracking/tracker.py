@@ -511,7 +511,7 @@ class MultiTargetTracker:
         if n == 0:
             return
         x, p = self._new_states(z[cols], r[cols])
-        hits = np.where(self._isolated(z[cols]), max(prm.confirm_hits, 1), 1)
+        hits = np.where(self._isolated(z[cols]), prm.confirm_hits, 1)
         ids = np.arange(self._next_id, self._next_id + n, dtype=np.uint32)
         self._next_id += n
         self._ids = np.concatenate([self._ids, ids])
