@@ -319,7 +319,7 @@ class MultiTargetTracker:
         if len(z) == 0 or not confirmed.any():
             return np.zeros(len(z), dtype=bool)
         radius = self.params.agent_radius_m
-        dist = np.hypot(*(z[None, :] - self._x[confirmed, None, :2]).transpose(2, 0, 1))
+        dist = _distances(self._x[confirmed, :2], z)
         seen = np.zeros(len(self._ids), dtype=bool)
         seen[assigned] = True
         blob_of_several = np.count_nonzero(dist < 2 * radius, axis=0) >= 2
@@ -340,9 +340,7 @@ class MultiTargetTracker:
         if len(rows) == 0 or len(others) == 0:
             return r
         half_gap = 0.5 * (self._x[None, others, :2] - self._x[rows, None, :2])
-        near = np.hypot(*(self._x[None, others, :2] - z[:, None]).transpose(2, 0, 1)) < (
-            2 * self.params.agent_radius_m
-        )
+        near = _distances(z, self._x[others, :2]) < 2 * self.params.agent_radius_m
         half_gap *= near[..., None]
         return r + np.einsum("ami,amj->aij", half_gap, half_gap)
 
@@ -483,7 +481,7 @@ class MultiTargetTracker:
         others = missed[self._confirmed[missed]]
         if len(cols) == 0 or len(others) == 0:
             return cols
-        dist = np.hypot(*(z[None, cols] - self._x[others, None, :2]).transpose(2, 0, 1))
+        dist = _distances(self._x[others, :2], z[cols])
         near = dist <= self.params.reacquire_m
         rows, picks = linear_sum_assignment(np.where(near, dist, _UNASSIGNABLE))
         ok = near[rows, picks]
@@ -530,8 +528,7 @@ class MultiTargetTracker:
         reach = self.params.confirm_isolated_m
         if reach <= 0.0:
             return np.zeros(len(z), dtype=bool)
-        others = np.concatenate([self._x[:, :2], z])
-        dist = np.hypot(*(z[:, None] - others[None, :]).transpose(2, 0, 1))
+        dist = _distances(z, np.concatenate([self._x[:, :2], z]))
         # A detection is no neighbour of itself.
         dist[np.arange(len(z)), len(self._x) + np.arange(len(z))] = np.inf
         return np.all(dist > reach, axis=1)
@@ -547,6 +544,11 @@ class MultiTargetTracker:
         self._hits = self._hits[keep]
         self._misses = self._misses[keep]
         self._last_hit_s = self._last_hit_s[keep]
+
+
+def _distances(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(len(a), len(b)) Euclidean distances between the rows of two (k, 2) point arrays."""
+    return np.hypot(*(a[:, None] - b[None, :]).transpose(2, 0, 1))
 
 
 def _complement(rows: np.ndarray, n: int) -> np.ndarray:
