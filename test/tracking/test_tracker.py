@@ -408,9 +408,10 @@ def test_time_going_backwards_resets_the_tracker() -> None:
     assert "tracker.time_reset" not in tracker.counters.values
     assert set(tracker.tracks()["id"].tolist()) == old_ids
     restart_s = 0.0
-    for k in range(3):
+    hits = tracker.params.confirm_hits
+    for k in range(hits):
         tracker.update(noisy(agents, rng), restart_s + k * DT_S, ORIGIN, WIDE_RANGE_M)
-        assert len(tracker.tracks()) == (2 if k == 2 else 0)
+        assert len(tracker.tracks()) == (2 if k == hits - 1 else 0)
     assert tracker.counters.values["tracker.time_reset"] == 1
     new_ids = set(tracker.tracks()["id"].tolist())
     assert min(new_ids) > max(old_ids)

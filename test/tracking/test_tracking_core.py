@@ -116,14 +116,15 @@ def test_with_beam_updates_the_core_hands_the_tracker_the_scan_s_returns(
     lidar: SimulatedLidar,
 ) -> None:
     # The robot is turned and displaced: the returns must reach the tracker in odom.
-    core = TrackingCore(DetectorParams(), TrackerParams(beam_update=True))
+    prm = TrackerParams(beam_update=True)
+    core = TrackingCore(DetectorParams(), prm)
     pose = RobotState(0.3, -0.2, 1.0, 0.0, 0.0)
     agent = np.array([[0.38, -0.1]])
     rng = np.random.default_rng(5)
     for k in range(12):
         pose_k = replace(pose, stamp_s=0.1 * k)
         tracks = core.step(lidar.scan(agent, pose=pose_k, rng=rng, stamp_s=0.1 * k), pose_k)
-    # Confirmed after three scans, updated from its returns in the other nine.
-    assert core.tracker.counters.values["tracker.beam_updates"] == 9
+    # Confirmed after confirm_hits scans, updated from its returns in all the others.
+    assert core.tracker.counters.values["tracker.beam_updates"] == 12 - prm.confirm_hits
     assert len(tracks) == 1
     assert np.hypot(tracks["x"][0] - 0.38, tracks["y"][0] + 0.1) < 0.003
