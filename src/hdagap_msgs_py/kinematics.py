@@ -142,7 +142,12 @@ class UnicycleModel:
 
 @dataclass(frozen=True)
 class HolonomicModel:
-    """Point mass with per-axis velocity and acceleration limits; heading stays constant."""
+    """Point mass with per-axis velocity and acceleration limits; heading stays constant.
+
+    The limits hold per axis of ``odom`` (the scenarios' per-axis limits); the commands are in
+    ``base_link``. With a yaw off the axes a command's components may exceed ``v_max`` (by up to
+    ``sqrt(2)`` at 45 degrees), which a base limited per axis of its own frame would clip.
+    """
 
     limits: RobotLimits
     name: str = "holonomic"
