@@ -7,8 +7,9 @@ index ``phi = d_min^2 - d^2 - k * d_dot`` has relative degree one.
 * :class:`UnicycleModel` (the paper's robot): state (x, y, yaw, v), control ``u = (a, omega)``,
   ``v`` in ``[v_min, v_max]`` with ``v_min = 0`` (forward only, the paper's) unless the robot can
   reverse. Acceleration of the point: ``a * h + v * omega * h_perp``.
-* :class:`HolonomicModel` (the authors' code): a point mass with ``u = (a_x, a_y)`` in ``odom``,
-  each velocity component in ``[-v_max, v_max]``.
+* :class:`HolonomicModel` (the authors' code): a point mass with ``u = (a_x, a_y)`` in
+  ``base_link``, each velocity component in ``base_link`` in ``[-v_max, v_max]``. Acceleration of
+  the point: ``R(yaw) @ u``.
 
 ``/cmd_vel`` carries velocities, so a control is sent as the velocity it produces after one
 control step (``v + a * dt``); :meth:`step` turns such a command back into bounded motion.
@@ -30,8 +31,10 @@ class RobotLimits:
     """Actuation limits.
 
     Attributes:
-        v_max_mps: unicycle: maximum forward speed; holonomic: maximum per-axis speed.
-        accel_max_mps2: unicycle: maximum |dv/dt|; holonomic: maximum per-axis acceleration.
+        v_max_mps: unicycle: maximum forward speed; holonomic: maximum speed per axis of
+            ``base_link``.
+        accel_max_mps2: unicycle: maximum |dv/dt|; holonomic: maximum acceleration per axis of
+            ``base_link``.
         yaw_rate_max_radps: unicycle only: maximum |omega|.
         v_min_mps: unicycle only: minimum forward speed, ``<= 0``; below zero the robot can
             drive backwards at up to ``-v_min_mps`` (0: forward only, the paper's robot).
@@ -140,13 +143,20 @@ class UnicycleModel:
         return VelocityCommand(self.forward_speed_mps(state) + float(u[0]) * dt_s, 0.0, float(u[1]))
 
 
+def rotation_matrix(yaw: float) -> FloatArray:
+    """``R(yaw)``: turns a vector from ``base_link`` into ``odom``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
 @dataclass(frozen=True)
 class HolonomicModel:
     """Point mass with per-axis velocity and acceleration limits; heading stays constant.
 
-    The limits hold per axis of ``odom`` (the scenarios' per-axis limits); the commands are in
-    ``base_link``. With a yaw off the axes a command's components may exceed ``v_max`` (by up to
-    ``sqrt(2)`` at 45 degrees), which a base limited per axis of its own frame would clip.
+    The limits hold per axis of ``base_link``, as a holonomic base limits its ``/cmd_vel`` (and as
+    ROS 2 velocity smoothers do), and the control ``u = (a_x, a_y)`` is an acceleration in
+    ``base_link`` too: the acceleration in ``odom`` is ``R(yaw) @ u``. A command the safety
+    filter sends is thus one the base executes unclipped at any yaw.
     """
 
     limits: RobotLimits
@@ -154,15 +164,10 @@ class HolonomicModel:
 
     def step(self, state: RobotState, cmd: VelocityCommand, dt_s: float) -> RobotState:
         lim = self.limits
-        c, s = np.cos(state.yaw_rad), np.sin(state.yaw_rad)
-        v_cmd = np.array(
-            [
-                c * cmd.linear_x_mps - s * cmd.linear_y_mps,
-                s * cmd.linear_x_mps + c * cmd.linear_y_mps,
-            ]
-        )
-        dv = np.clip(v_cmd - state.velocity, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
-        vel = np.clip(state.velocity + dv, -lim.v_max_mps, lim.v_max_mps)
+        v_body = np.array(state.body_velocity())
+        v_cmd = np.array([cmd.linear_x_mps, cmd.linear_y_mps])
+        dv = np.clip(v_cmd - v_body, -lim.accel_max_mps2 * dt_s, lim.accel_max_mps2 * dt_s)
+        vel = rotation_matrix(state.yaw_rad) @ np.clip(v_body + dv, -lim.v_max_mps, lim.v_max_mps)
         return replace(
             state,
             x_m=float(state.x_m + vel[0] * dt_s),
@@ -173,11 +178,11 @@ class HolonomicModel:
         )
 
     def control_matrix(self, state: RobotState) -> FloatArray:
-        return np.eye(2)
+        return rotation_matrix(state.yaw_rad)
 
     def control_bounds(self, state: RobotState, dt_s: float) -> tuple[FloatArray, FloatArray]:
         lim = self.limits
-        v = state.velocity
+        v = np.array(state.body_velocity())
         lo = np.maximum(-lim.accel_max_mps2, (-lim.v_max_mps - v) / dt_s)
         hi = np.minimum(lim.accel_max_mps2, (lim.v_max_mps - v) / dt_s)
         return lo, np.maximum(hi, lo)
@@ -185,11 +190,8 @@ class HolonomicModel:
     def command_from_control(
         self, state: RobotState, u: FloatArray, dt_s: float
     ) -> VelocityCommand:
-        v_world = state.velocity + np.asarray(u, dtype=float) * dt_s
-        c, s = np.cos(state.yaw_rad), np.sin(state.yaw_rad)
-        return VelocityCommand(
-            c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], 0.0
-        )
+        v_body = np.array(state.body_velocity()) + np.asarray(u, dtype=float) * dt_s
+        return VelocityCommand(float(v_body[0]), float(v_body[1]), 0.0)
 
 
 def make_robot_model(name: str, limits: RobotLimits) -> RobotModel:

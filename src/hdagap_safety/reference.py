@@ -12,7 +12,7 @@ feed-forward plus proportional tracking law with time constant ``tau``, and ``ta
 dead-beat. ``v_des`` is scaled down (direction kept) to the model's speed limit, then turned into
 a control:
 
-* holonomic: ``u = (v_des - v) / dt``;
+* holonomic: ``u = (v_des - v) / dt``, both in ``base_link``;
 * unicycle: heading error ``alpha`` to ``v_des``, ``omega = alpha / tau_heading`` and forward
   speed ``|v_des| max(cos alpha, 0)``, so the robot turns (almost) in place when the plan lies
   to its side or behind it, and never asks for reverse (a robot that can reverse uses it only
@@ -28,7 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel
+from hdagap_msgs_py.kinematics import (
+    HolonomicModel,
+    RobotModel,
+    UnicycleModel,
+    rotation_matrix,
+)
 from hdagap_msgs_py.types import FloatArray, Plan, RobotState
 from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, require
 
@@ -271,11 +276,12 @@ class ReferenceController:
         lo, hi = self.model.control_bounds(state, dt_s)
         v_max = self.model.limits.v_max_mps
         if isinstance(self.model, HolonomicModel):
-            # Per-axis speed limit: scale the whole vector so the direction is kept.
-            peak = float(np.max(np.abs(v_des)))
+            # Per-axis speed limit of base_link: scale the whole vector so the direction is kept.
+            v_body = rotation_matrix(state.yaw_rad).T @ v_des
+            peak = float(np.max(np.abs(v_body)))
             if peak > v_max:
-                v_des = v_des * (v_max / peak)
-            u = (v_des - state.velocity) / dt_s
+                v_body = v_body * (v_max / peak)
+            u = (v_body - np.array(state.body_velocity())) / dt_s
         else:
             speed_des = min(float(np.hypot(v_des[0], v_des[1])), v_max)
             if speed_des < self.params.min_heading_speed_mps:

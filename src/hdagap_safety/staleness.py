@@ -65,7 +65,8 @@ def braking_command(last: VelocityCommand, model: RobotModel, dt_s: float) -> Ve
 
     ``/cmd_vel`` is a velocity, so braking is a ramp of commands. Shortening the velocity
     vector by ``accel_max * dt`` keeps its direction and changes no component by more than
-    that, which both the unicycle's speed limit and the holonomic per-axis limit allow.
+    that, which both the unicycle's speed limit and the holonomic limits (per axis of
+    ``base_link``) allow.
     """
     speed = math.hypot(last.linear_x_mps, last.linear_y_mps)
     if not math.isfinite(speed) or speed <= model.limits.accel_max_mps2 * dt_s:

@@ -16,7 +16,7 @@ sensor would be configured with, never the crowd's ground truth.
 Robot limits of the unicycle (the paper gives only the speed range [0, 0.02] m/s): acceleration
 0.1 m/s^2 (full speed to rest in 0.2 s, two steps) and yaw rate 2 rad/s (a quarter turn in
 0.8 s). The holonomic model uses the authors' per-axis limits: |v| <= 0.02 m/s and a velocity change
-of at most 0.04 m/s per 0.1 s step, i.e. 0.4 m/s^2.
+of at most 0.04 m/s per 0.1 s step, i.e. 0.4 m/s^2, on each axis of ``base_link``.
 """
 
 from __future__ import annotations

@@ -99,14 +99,9 @@ def test_planning_and_safety_take_any_scan(sequence: list[LaserScanData], model:
             assert 0.0 <= cmd.linear_x_mps <= lim.v_max_mps + 1e-12
             assert abs(cmd.angular_z_radps) <= lim.yaw_rate_max_radps + 1e-12
         else:
-            # The holonomic limits are per axis of odom (the model's docstring): the command,
-            # in base_link, is checked there.
-            c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
-            v_odom = (
-                c * cmd.linear_x_mps - s * cmd.linear_y_mps,
-                s * cmd.linear_x_mps + c * cmd.linear_y_mps,
-            )
-            assert max(abs(v) for v in v_odom) <= lim.v_max_mps + 1e-12
+            # The holonomic limits are per axis of base_link, the frame /cmd_vel is in.
+            assert abs(cmd.linear_x_mps) <= lim.v_max_mps + 1e-12
+            assert abs(cmd.linear_y_mps) <= lim.v_max_mps + 1e-12
         plan = stack.active_plan
         if plan is not None:
             assert np.isfinite(plan.positions_m).all()

@@ -37,6 +37,28 @@ def test_holonomic_per_axis_limits():
     assert s1.x_m == pytest.approx(0.002) and s1.y_m == pytest.approx(-0.002)
 
 
+def _rotate(v, yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+@pytest.mark.parametrize("yaw", [math.pi / 4, -2.0])
+def test_holonomic_limits_hold_per_axis_of_base_link(yaw):
+    # What a holonomic base does with /cmd_vel: each component in base_link is limited, whatever
+    # the yaw, and the motion in odom is that velocity turned by the yaw.
+    s = RobotState(0.0, 0.0, yaw, 0.0, 0.0)
+    s1 = HOLO.step(s, VelocityCommand(1.0, -1.0, 0.0), DT)
+    assert s1.body_velocity() == pytest.approx((0.02, -0.02))
+    assert s1.velocity == pytest.approx(_rotate([0.02, -0.02], yaw))
+    assert s1.speed_mps == pytest.approx(0.02 * math.sqrt(2.0))
+    # The extreme controls the model admits are commands the base executes unclipped.
+    for u in HOLO.control_bounds(s1, DT):
+        cmd = HOLO.command_from_control(s1, u, DT)
+        assert max(abs(cmd.linear_x_mps), abs(cmd.linear_y_mps)) <= 0.02 + 1e-12
+        s2 = HOLO.step(s1, cmd, DT)
+        assert s2.body_velocity() == pytest.approx((cmd.linear_x_mps, cmd.linear_y_mps))
+
+
 @pytest.mark.parametrize("model", [UNI, HOLO])
 def test_control_predicts_the_velocity_change(model):
     rng = np.random.default_rng(0)
@@ -46,7 +68,8 @@ def test_control_predicts_the_velocity_change(model):
         v = (
             speed * np.array([math.cos(yaw), math.sin(yaw)])
             if model is UNI
-            else rng.uniform(-0.02, 0.02, 2)
+            # The holonomic limits are per axis of base_link: a velocity inside them, in odom.
+            else _rotate(rng.uniform(-0.02, 0.02, 2), yaw)
         )
         s = RobotState(0.0, 0.0, yaw, float(v[0]), float(v[1]))
         dt = 0.01  # B u is the acceleration: first order in dt

@@ -99,6 +99,19 @@ def test_tracks_a_curved_plan(model: RobotModel) -> None:
     assert errors.max() < 0.01
 
 
+def test_holonomic_tracks_up_to_its_limits_in_base_link() -> None:
+    # Yawed 45 degrees, the holonomic robot drives along odom x at 0.025 m/s: more than v_max
+    # (0.02) on that axis of odom, inside the limit on each axis of base_link (0.0177 m/s).
+    steps = 300
+    speed, yaw = 0.025, math.pi / 4
+    assert speed > HOLONOMIC.limits.v_max_mps > speed * math.cos(yaw)
+    times = DT_S * np.arange(steps + 1)
+    plan = Plan(0.0, DT_S, np.column_stack([speed * times, np.zeros_like(times)]))
+    errors, state = _track(HOLONOMIC, plan, RobotState(0.0, 0.0, yaw, 0.0, 0.0), steps)
+    assert errors[50:].max() < 1e-4
+    assert state.velocity == pytest.approx([speed, 0.0], abs=1e-9)
+
+
 def test_unicycle_turns_toward_a_plan_behind_it_without_reversing() -> None:
     controller = ReferenceController(UNICYCLE)
     state = RobotState(0.0, 0.0, 0.0, 0.01, 0.0)

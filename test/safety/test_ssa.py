@@ -43,8 +43,10 @@ def _random_state(model: RobotModel, rng: np.random.Generator) -> RobotState:
     if model.name == "unicycle":
         speed = rng.uniform(0.0, v_max)
         return RobotState(0.0, 0.0, yaw, speed * math.cos(yaw), speed * math.sin(yaw))
-    vx, vy = rng.uniform(-v_max, v_max, 2)
-    return RobotState(0.0, 0.0, yaw, vx, vy)
+    # Inside the holonomic limits, which hold per axis of base_link; the state is in odom.
+    forward, left = rng.uniform(-v_max, v_max, 2)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return RobotState(0.0, 0.0, yaw, c * forward - s * left, s * forward + c * left)
 
 
 def test_safety_index_by_hand() -> None:
