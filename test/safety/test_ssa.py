@@ -127,8 +127,10 @@ def _simulate_encounter(
     agent_xy: np.ndarray,
     agent_vel: np.ndarray,
     steps: int = 600,
+    yaw_rad: float = math.pi / 2,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Robot at the origin tracks a plan straight north at full speed past one agent.
+    """Robot at the origin, yawed ``yaw_rad``, tracks a plan straight north at full speed past
+    one agent.
 
     Returns per step the safety index and distance after the step, whether the SSA reported
     the step infeasible, and how many steps it modified the reference.
@@ -137,7 +139,7 @@ def _simulate_encounter(
     ssa = SSAFilter(model)
     north_m = model.limits.v_max_mps * DT_S * np.arange(steps + 1)
     plan = Plan(0.0, DT_S, np.column_stack([np.zeros(steps + 1), north_m]))
-    state = RobotState(0.0, 0.0, math.pi / 2, 0.0, 0.0)
+    state = RobotState(0.0, 0.0, yaw_rad, 0.0, 0.0)
     phis, distances, infeasible, n_modified = [], [], [], 0
     for i in range(steps):
         u_ref = reference.control(state, plan, i * DT_S, DT_S)
@@ -166,9 +168,16 @@ def _assert_safe(
 
 @pytest.mark.parametrize("lateral_offset_m", [0.0, 0.01, 0.03])
 @pytest.mark.parametrize("agent_speed_mps", [0.005, 0.02])
-def test_head_on_encounter_holonomic(lateral_offset_m: float, agent_speed_mps: float) -> None:
+# Facing the way it drives, and yawed off it: the control is in base_link, B = R(yaw).
+@pytest.mark.parametrize("yaw_rad", [math.pi / 2, math.pi / 4, -2.5])
+def test_head_on_encounter_holonomic(
+    lateral_offset_m: float, agent_speed_mps: float, yaw_rad: float
+) -> None:
     phis, distances, _, n_modified = _simulate_encounter(
-        HOLONOMIC, np.array([lateral_offset_m, 0.5]), np.array([0.0, -agent_speed_mps])
+        HOLONOMIC,
+        np.array([lateral_offset_m, 0.5]),
+        np.array([0.0, -agent_speed_mps]),
+        yaw_rad=yaw_rad,
     )
     _assert_safe(phis, distances)
     assert n_modified > 0
