@@ -54,8 +54,10 @@ def test_filtered_control_stays_in_the_box(
     if model_name == "unicycle":
         vx, vy = speed * math.cos(yaw), speed * math.sin(yaw)
     else:
-        vx = float(np.clip(speed * math.cos(heading), -0.02, 0.02))
-        vy = float(np.clip(speed * math.sin(heading), -0.02, 0.02))
+        # Inside the holonomic limits, which hold per axis of base_link; the state is in odom.
+        forward, left = speed * math.cos(heading), speed * math.sin(heading)
+        vx = math.cos(yaw) * forward - math.sin(yaw) * left
+        vy = math.sin(yaw) * forward + math.cos(yaw) * left
     state = RobotState(x, y, yaw, vx, vy)
     # Agents are placed relative to the robot, so that many are near enough to constrain it.
     xy = agents[:, :2] + np.array([x, y])
@@ -70,7 +72,5 @@ def test_filtered_control_stays_in_the_box(
         assert -TOL <= cmd.linear_x_mps <= LIMITS.v_max_mps + TOL
         assert abs(cmd.angular_z_radps) <= LIMITS.yaw_rate_max_radps + TOL
     else:
-        c, s = math.cos(yaw), math.sin(yaw)
-        forward, left = cmd.linear_x_mps, cmd.linear_y_mps
-        world = (c * forward - s * left, s * forward + c * left)
-        assert max(abs(world[0]), abs(world[1])) <= LIMITS.v_max_mps + TOL
+        # /cmd_vel is in base_link, where the holonomic limits hold.
+        assert max(abs(cmd.linear_x_mps), abs(cmd.linear_y_mps)) <= LIMITS.v_max_mps + TOL
