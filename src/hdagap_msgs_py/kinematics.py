@@ -156,7 +156,8 @@ class HolonomicModel:
     The limits hold per axis of ``base_link``, as a holonomic base limits its ``/cmd_vel`` (and as
     ROS 2 velocity smoothers do), and the control ``u = (a_x, a_y)`` is an acceleration in
     ``base_link`` too: the acceleration in ``odom`` is ``R(yaw) @ u``. A command the safety
-    filter sends is thus one the base executes unclipped at any yaw.
+    filter sends is thus one the base executes unclipped at any yaw. (The authors' code limits
+    each axis of the world frame; at the scenarios' yaw of pi/2 the two boxes are the same.)
     """
 
     limits: RobotLimits

@@ -28,12 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hdagap_msgs_py.kinematics import (
-    HolonomicModel,
-    RobotModel,
-    UnicycleModel,
-    rotation_matrix,
-)
+from hdagap_msgs_py.kinematics import HolonomicModel, RobotModel, UnicycleModel, rotation_matrix
 from hdagap_msgs_py.types import FloatArray, Plan, RobotState
 from hdagap_msgs_py.validation import NON_NEGATIVE, POSITIVE, require
 
