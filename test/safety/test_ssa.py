@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from hdagap_msgs_py.kinematics import RobotModel
+from hdagap_msgs_py.kinematics import RobotModel, rotation_matrix
 from hdagap_msgs_py.types import Plan, RobotState
 from hdagap_safety.reference import ReferenceController
 from hdagap_safety.ssa import (
@@ -44,9 +44,8 @@ def _random_state(model: RobotModel, rng: np.random.Generator) -> RobotState:
         speed = rng.uniform(0.0, v_max)
         return RobotState(0.0, 0.0, yaw, speed * math.cos(yaw), speed * math.sin(yaw))
     # Inside the holonomic limits, which hold per axis of base_link; the state is in odom.
-    forward, left = rng.uniform(-v_max, v_max, 2)
-    c, s = math.cos(yaw), math.sin(yaw)
-    return RobotState(0.0, 0.0, yaw, c * forward - s * left, s * forward + c * left)
+    vx, vy = rotation_matrix(yaw) @ rng.uniform(-v_max, v_max, 2)
+    return RobotState(0.0, 0.0, yaw, float(vx), float(vy))
 
 
 def test_safety_index_by_hand() -> None:

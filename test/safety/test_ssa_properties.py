@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from hdagap_msgs_py.kinematics import RobotLimits, make_robot_model
+from hdagap_msgs_py.kinematics import RobotLimits, make_robot_model, rotation_matrix
 from hdagap_msgs_py.types import RobotState
 from hdagap_safety.ssa import SSAFilter, SSAParams
 
@@ -55,9 +55,8 @@ def test_filtered_control_stays_in_the_box(
         vx, vy = speed * math.cos(yaw), speed * math.sin(yaw)
     else:
         # Inside the holonomic limits, which hold per axis of base_link; the state is in odom.
-        forward, left = speed * math.cos(heading), speed * math.sin(heading)
-        vx = math.cos(yaw) * forward - math.sin(yaw) * left
-        vy = math.sin(yaw) * forward + math.cos(yaw) * left
+        body = speed * np.array([math.cos(heading), math.sin(heading)])
+        vx, vy = (float(v) for v in rotation_matrix(yaw) @ body)
     state = RobotState(x, y, yaw, vx, vy)
     # Agents are placed relative to the robot, so that many are near enough to constrain it.
     xy = agents[:, :2] + np.array([x, y])
