@@ -112,7 +112,8 @@ class TrackerParams:
         reacquire_m: a detection that would start a track, within this distance of a confirmed
             track that got no update in the same scan, restarts that track instead (the module
             notes, step 5); 0 turns it off. Off by default: with 0.1 m (two radii) paper-100's
-            fresh seeds 23-24 gained 14 episodes and lost 14 (docs/experiments.md).
+            fresh seeds 23-24 gained 14 episodes and lost 14, and with ``confirm_hits`` 2 too it
+            failed two rules on fresh seeds 29-40 (docs/experiments.md).
         confirm_isolated_m: a track born from a detection farther than this from every track
             and from every other detection that starts a track in the same scan is confirmed at
             once (the module notes, step 5); 0 turns it off. The price: a lone spurious
